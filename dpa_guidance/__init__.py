@@ -1,0 +1,36 @@
+"""dpa-guidance: control-energy guidance for long-range diffusion sampling across domains (M-DPA)."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .energy import MixingProblem
+from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
+from .presets import SamplingPreset, edge_preset, edge_scheduler
+from .sampling import LongRangeSampler, SampleResult, assemble_segments, slice_windows
+from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule
+from .solvers import solve_adam, solve_exact
+
+try:
+    __version__ = version("dpa-guidance")
+except PackageNotFoundError:  # pragma: no cover - source tree without install
+    __version__ = "0.0.0"
+
+__all__ = [
+    "ControlEnergyGuidance",
+    "LongRangeSampler",
+    "MixingProblem",
+    "SampleResult",
+    "SamplingPreset",
+    "ScheduleGuidance",
+    "TransitionGuidance",
+    "assemble_segments",
+    "cosine_schedule",
+    "edge_preset",
+    "edge_scheduler",
+    "linear_schedule",
+    "sigmoid_schedule",
+    "sine_schedule",
+    "slice_windows",
+    "solve_adam",
+    "solve_exact",
+    "__version__",
+]

@@ -1,0 +1,359 @@
+"""One denoising step's mixing problem: control energy plus boundary costs, a convex quadratic in w.
+
+Notation (DESIGN.md section 2; paper Eqs. 3-9). Per segment k of a batch element, with guidance
+scale ``s`` and the model's native predictions ``U`` (unconditional), ``A`` (source), ``B`` (target):
+
+    P_k(w) = U + s * ((1 - w_k) (A - U) + w_k (B - U))           mixed prediction   (Eq. 3)
+    u_k(w) = eps(P_k(w)) - eps(U)                                 control            (Eq. 4)
+    E(w)   = sum_k mean(u_k^2)                                    raw control energy (Eq. 8)
+    C(w)   = sum_k mean((R(x0(P_k))[L-o:] - R(x0(P_k+1))[:o])^2)  overlap cost       (Eq. 9)
+    J(w)   = energy_weight * c_t * E(w) + lam * C(w) + pins + prior
+
+``R`` subtracts each overlap window's first-frame value on the root-translation channels. Every term
+is a square of an affine function of w, so ``J(w) = w^T Q w + 2 q^T w + c`` with a tridiagonal Q
+(:meth:`MixingProblem.quadratic`), which :func:`dpa_guidance.solvers.solve_exact` minimises exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+
+from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_coefficients, x0_coefficients
+
+ROOT_ALIGNMENTS = ("cost", "shift")
+ENERGY_WEIGHTINGS = ("none", "ddim", "kl")
+DEFAULT_PINS = {0: 0.0, -1: 1.0}
+
+
+def step_energy_scale(
+    weighting: str, level: NoiseLevel, level_next: NoiseLevel, noise_std: torch.Tensor | float = 0.0
+) -> torch.Tensor:
+    """The energy weight ``c_t`` of one step for ``energy_weighting`` in ``ENERGY_WEIGHTINGS``.
+
+    ``"ddim"`` squares the coefficient that turns an eps-space control into a shift of the DDIM mean,
+    ``sqrt(sigma'^2 - std^2) - alpha' sigma / alpha``; ``"kl"`` divides it by ``2 std^2`` (the Gaussian
+    KL between controlled and uncontrolled steps), falling back to ``"ddim"`` where ``std = 0``.
+    """
+    if weighting not in ENERGY_WEIGHTINGS:
+        raise ValueError(f"`energy_weighting` must be one of {ENERGY_WEIGHTINGS}, got {weighting!r}.")
+    if weighting == "none":
+        return torch.ones_like(level.alpha)
+    std = torch.as_tensor(noise_std, dtype=level.alpha.dtype)
+    mean_coef = (level_next.sigma**2 - std**2).clamp_min(0).sqrt() - level_next.alpha * level.sigma / level.alpha
+    ddim = mean_coef**2
+    if weighting == "ddim":
+        return ddim
+    return torch.where(std > 0, ddim / (2 * std.clamp_min(1e-30) ** 2), ddim)
+
+
+def ramp_weights(num_segments: int, batch_size: int = 1, **like) -> torch.Tensor:
+    """Linear ramp 0..1 over the segments, (batch_size, num_segments)."""
+    return torch.linspace(0.0, 1.0, num_segments, **like).expand(batch_size, num_segments).clone()
+
+
+def normalize_pins(pins: Mapping[int, float] | None, num_segments: int) -> dict[int, float]:
+    """Pins with non-negative segment indices; refuses out-of-range indices and non-finite values."""
+    out: dict[int, float] = {}
+    for index, value in (pins or {}).items():
+        k = int(index) + (num_segments if int(index) < 0 else 0)
+        if not 0 <= k < num_segments:
+            raise ValueError(f"pin index {index} is out of range for {num_segments} segments.")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"pin value for segment {index} must be finite, got {value}.")
+        out[k] = float(value)
+    return out
+
+
+class MixingProblem:
+    """The per-step objective J(w) for a batch of segmented sequences, tensors (B, K, L, *F).
+
+    Args:
+        x_t: current state, (B, K, L, *F).
+        uncond, source, target: the model's native predictions U, A, B, shaped like ``x_t``.
+        alpha_bar: cumulative signal level of the step, a float or (B,) (diffusion models).
+        prediction_type: one of ``"epsilon"``, ``"sample"``, ``"v_prediction"``, ``"flow"``.
+        guidance_scale: CFG weight ``s`` of this step (``s = 1``: the convex mix of A and B).
+        overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L``.
+        lam: weight of the overlap cost C.
+        energy_weight, energy_scale: the energy enters J as ``energy_weight * energy_scale * E``;
+            ``energy_scale`` is the step's ``c_t`` (float or (B,)).
+        pins: ``{segment: weight}``; defaults to the source first (0) and the target last (1).
+        root_channels: indices on the first feature axis holding root translation.
+        root_alignment: ``"cost"`` compares overlap windows relative to their first frame;
+            ``"shift"`` also moves segment k+1's root to continue segment k's (see :meth:`stitch`).
+        pin_weight: ``None`` for hard pins, else the weight of ``sum (w_k - pin_k)^2`` in J.
+        prior_weight, w_ref: adds ``prior_weight * sum_k (w_k - w_ref_k)^2``; ``w_ref`` (K,) or
+            (B, K), default the linear ramp.
+        sigma: flow-matching noise level (``prediction_type="flow"``) instead of ``alpha_bar``.
+    """
+
+    def __init__(
+        self,
+        x_t: torch.Tensor,
+        uncond: torch.Tensor,
+        source: torch.Tensor,
+        target: torch.Tensor,
+        alpha_bar: torch.Tensor | float | None = None,
+        prediction_type: str = "sample",
+        guidance_scale: float = 2.0,
+        overlap: int = 0,
+        lam: float = 1.0,
+        energy_weight: float = 1.0,
+        energy_scale: torch.Tensor | float = 1.0,
+        pins: Mapping[int, float] | None = DEFAULT_PINS,
+        root_channels: Sequence[int] = (),
+        root_alignment: str = "cost",
+        pin_weight: float | None = None,
+        prior_weight: float = 0.0,
+        w_ref: torch.Tensor | None = None,
+        sigma: torch.Tensor | float | None = None,
+    ) -> None:
+        self.prediction_type = check_prediction_type(prediction_type)
+        _check_states(x_t, uncond, source, target)
+        self.batch_size, self.num_segments, self.segment_length = x_t.shape[:3]
+        B, K, L = x_t.shape[:3]
+        if not 0 <= int(overlap) < L:
+            raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {L}, got {overlap}.")
+        if root_alignment not in ROOT_ALIGNMENTS:
+            raise ValueError(f"`root_alignment` must be one of {ROOT_ALIGNMENTS}, got {root_alignment!r}.")
+        for name, value in (("lam", lam), ("energy_weight", energy_weight), ("prior_weight", prior_weight)):
+            if not (math.isfinite(float(value)) and float(value) >= 0):
+                raise ValueError(f"`{name}` must be a finite number >= 0, got {value}.")
+        if pin_weight is not None and not (math.isfinite(float(pin_weight)) and float(pin_weight) >= 0):
+            raise ValueError(f"`pin_weight` must be None (hard pins) or a finite number >= 0, got {pin_weight}.")
+        self.overlap = int(overlap)
+        self.guidance_scale = float(guidance_scale)
+        self.lam, self.energy_weight, self.prior_weight = float(lam), float(energy_weight), float(prior_weight)
+        self.pin_weight = None if pin_weight is None else float(pin_weight)
+        self.pins = normalize_pins(pins, K)
+        self.root_alignment = root_alignment
+        self.root_channels = _check_root_channels(root_channels, x_t)
+        self.level = _noise_level(prediction_type, alpha_bar, sigma, B)
+        self.energy_scale = _per_batch(energy_scale, B, "energy_scale")
+        self.w_ref = self._reference(w_ref)
+
+        self.x_t, self.uncond = x_t, uncond
+        s = self.guidance_scale
+        # P_k(w) = P0 + w_k * dP: affine in w, everything below follows from these two tensors.
+        self.p0 = uncond + s * (source - uncond)
+        self.dp = s * (target - source)
+        self._eps_scale, _ = eps_coefficients(prediction_type, self.level, x_t)
+        self._x0_scale, self._x0_offset = x0_coefficients(prediction_type, self.level, x_t)
+
+    # ----------------------------------------------------------------------------- direct evaluation
+    def mixed(self, w: torch.Tensor) -> torch.Tensor:
+        """The mixed native prediction P(w), (B, K, L, *F)."""
+        return self.p0 + _seg(w, self.p0) * self.dp
+
+    def control(self, w: torch.Tensor) -> torch.Tensor:
+        """The eps-space control ``u(w) = eps(P(w)) - eps(U)``, (B, K, L, *F)."""
+        return _bcast(self._eps_scale, self.p0) * (self.mixed(w) - self.uncond)
+
+    def x0(self, w: torch.Tensor) -> torch.Tensor:
+        """Tweedie x0 estimate of the mixed prediction, (B, K, L, *F)."""
+        return _bcast(self._x0_scale, self.p0) * self.mixed(w) + self._x0_offset
+
+    def energy(self, w: torch.Tensor) -> torch.Tensor:
+        """Raw control energy ``sum_k mean(u_k^2)`` (c_t = 1), (B,)."""
+        return self.control(w).pow(2).flatten(2).mean(-1).sum(-1)
+
+    def overlap_cost(self, w: torch.Tensor) -> torch.Tensor:
+        """Overlap cost C(w) between the root-aligned x0 windows of consecutive segments, (B,)."""
+        if self.overlap == 0 or self.num_segments < 2:
+            return self.x_t.new_zeros(self.batch_size)
+        tails, heads = self._windows(self.x0(w))
+        return (tails - heads).pow(2).flatten(2).mean(-1).sum(-1)
+
+    def objective(self, w: torch.Tensor) -> torch.Tensor:
+        """J(w) with the step's energy scale, soft pins and prior, (B,)."""
+        w = self._check_w(w)
+        scale = _bcast(self.energy_scale, w[:, 0]).to(self.p0.dtype)
+        total = self.energy_weight * scale * self.energy(w) + self.lam * self.overlap_cost(w)
+        if self.pin_weight is not None and self.pins:
+            idx, val = self._pin_tensors(w)
+            total = total + self.pin_weight * (w[:, idx] - val).pow(2).sum(-1)
+        if self.prior_weight > 0:
+            total = total + self.prior_weight * (w - self.w_ref.to(w)).pow(2).sum(-1)
+        return total
+
+    # ------------------------------------------------------------------------------ quadratic form
+    def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal.
+
+        The inner products come from one batched contraction per term in the input dtype; only the
+        small K x K system is float64.
+        """
+        B, K = self.batch_size, self.num_segments
+        f64 = dict(dtype=torch.float64, device=self.p0.device)
+        e_scale = self.energy_weight * self.energy_scale.to(**f64) * self._eps_scale.to(**f64) ** 2
+        n = self.p0[0, 0].numel()
+        # energy: u_k = eps_scale * (e0_k + w_k dP_k) with e0 = P0 - U
+        e_vecs = torch.stack([self.dp, self.p0 - self.uncond], dim=2).flatten(3)  # (B, K, 2, n)
+        gram = torch.einsum("bkin,bkjn->bkij", e_vecs, e_vecs).to(**f64) * (e_scale[:, None, None, None] / n)
+        Q = torch.diag_embed(gram[..., 0, 0])
+        q = gram[..., 0, 1].clone()
+        c = gram[..., 1, 1].sum(-1)
+        if self.overlap > 0 and K > 1 and self.lam > 0:
+            Q, q, c = self._add_overlap(Q, q, c)
+        if self.pin_weight is not None and self.pins:
+            for k, v in self.pins.items():
+                Q[:, k, k] += self.pin_weight
+                q[:, k] -= self.pin_weight * v
+                c = c + self.pin_weight * v * v
+        if self.prior_weight > 0:
+            ref = self.w_ref.to(**f64).expand(B, K)
+            Q = Q + self.prior_weight * torch.eye(K, **f64)
+            q = q - self.prior_weight * ref
+            c = c + self.prior_weight * ref.pow(2).sum(-1)
+        return Q, q, c
+
+    def _add_overlap(self, Q, q, c):
+        """Add ``lam/m * ||r_k + w_k b_k - w_k+1 e_k+1||^2`` over consecutive pairs to (Q, q, c)."""
+        dx = _bcast(self._x0_scale, self.dp) * self.dp  # x0(P) = X0 + w * dx
+        x0_base = self.x0(torch.zeros(self.batch_size, self.num_segments, dtype=self.p0.dtype,
+                                      device=self.p0.device))
+        b, e_head = self._windows(dx)  # tails of k and heads of k+1 of the w-coefficient
+        tail0, head0 = self._windows(x0_base)
+        vecs = torch.stack([b, -e_head, tail0 - head0], dim=2).flatten(3)  # (B, K-1, 3, m)
+        m = vecs.shape[-1]
+        gram = torch.einsum("bkin,bkjn->bkij", vecs, vecs).to(torch.float64) * (self.lam / m)
+        i = torch.arange(self.num_segments - 1, device=Q.device)
+        Q = Q.clone()
+        Q[:, i, i] += gram[..., 0, 0]
+        Q[:, i + 1, i + 1] += gram[..., 1, 1]
+        Q[:, i, i + 1] += gram[..., 0, 1]
+        Q[:, i + 1, i] += gram[..., 0, 1]
+        q = q.clone()
+        q[:, i] += gram[..., 0, 2]
+        q[:, i + 1] += gram[..., 1, 2]
+        return Q, q, c + gram[..., 2, 2].sum(-1)
+
+    # ------------------------------------------------------------------------------------ stitching
+    def stitch(self, prediction: torch.Tensor) -> torch.Tensor:
+        """Hard-stitch a native prediction: ``P_k+1[:o] <- P_k[L-o:]`` (after the root shift if chosen).
+
+        With ``root_alignment="shift"`` the root channels of segment k+1's x0 are first offset by
+        ``x0_k[L-o] - x0_k+1[0]`` (accumulated along the sequence), then converted back to the
+        native prediction.
+        """
+        if self.root_alignment == "shift" and self.root_channels and self.overlap > 0:
+            prediction = self._shift_roots(prediction)
+        return stitch_overlaps(prediction, self.overlap)
+
+    def _shift_roots(self, prediction: torch.Tensor) -> torch.Tensor:
+        x0 = _bcast(self._x0_scale, prediction) * prediction + self._x0_offset
+        L, o, rc = self.segment_length, self.overlap, list(self.root_channels)
+        x0 = x0.clone()
+        for k in range(self.num_segments - 1):
+            delta = x0[:, k, L - o, rc] - x0[:, k + 1, 0, rc]
+            x0[:, k + 1, :, rc] += delta[:, None]
+        return (x0 - self._x0_offset) / _bcast(self._x0_scale, x0)
+
+    # ------------------------------------------------------------------------------------- helpers
+    def _windows(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Root-aligned tails ``R(x_k[L-o:])`` and heads ``R(x_k+1[:o])``, each (B, K-1, o, *F)."""
+        L, o = self.segment_length, self.overlap
+        tails, heads = x[:, :-1, L - o :], x[:, 1:, :o]
+        if self.root_channels:
+            rc = list(self.root_channels)
+            tails = tails.clone()
+            heads = heads.clone()
+            tails[:, :, :, rc] = tails[:, :, :, rc] - tails[:, :, :1, rc]
+            heads[:, :, :, rc] = heads[:, :, :, rc] - heads[:, :, :1, rc]
+        return tails, heads
+
+    def _reference(self, w_ref: torch.Tensor | None) -> torch.Tensor:
+        K = self.num_segments
+        if w_ref is None:
+            return torch.linspace(0.0, 1.0, K, dtype=torch.float64)
+        w_ref = torch.as_tensor(w_ref, dtype=torch.float64)
+        if w_ref.shape not in ((K,), (self.batch_size, K)):
+            raise ValueError(f"`w_ref` must be (K,) or (B, K) = ({K},) or {(self.batch_size, K)}, "
+                             f"got {tuple(w_ref.shape)}.")
+        return w_ref
+
+    def _pin_tensors(self, w: torch.Tensor) -> tuple[list[int], torch.Tensor]:
+        idx = sorted(self.pins)
+        return idx, torch.tensor([self.pins[k] for k in idx], dtype=w.dtype, device=w.device)
+
+    def _check_w(self, w: torch.Tensor) -> torch.Tensor:
+        if w.shape != (self.batch_size, self.num_segments):
+            raise ValueError(f"`w` must be (batch, segments) = {(self.batch_size, self.num_segments)}, "
+                             f"got {tuple(w.shape)}.")
+        return w
+
+    def free_mask(self) -> torch.Tensor:
+        """(K,) bool: True where a weight is a free variable (not hard-pinned)."""
+        mask = torch.ones(self.num_segments, dtype=torch.bool)
+        if self.pin_weight is None:
+            mask[list(self.pins)] = False
+        return mask
+
+    def __repr__(self) -> str:
+        return (f"MixingProblem(batch={self.batch_size}, segments={self.num_segments}, "
+                f"length={self.segment_length}, overlap={self.overlap}, prediction_type={self.prediction_type!r},"
+                f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
+
+
+def stitch_overlaps(x: torch.Tensor, overlap: int) -> torch.Tensor:
+    """Copy each segment's last ``overlap`` frames onto the next segment's first ones, in order.
+
+    ``x`` is (B, K, L, *F); the copies run k = 0..K-2 so that overlaps longer than L/2 chain correctly.
+    """
+    if overlap == 0:
+        return x
+    x = x.clone()
+    L = x.shape[2]
+    for k in range(x.shape[1] - 1):
+        x[:, k + 1, :overlap] = x[:, k, L - overlap :]
+    return x
+
+
+def _seg(w: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(B, K) weights broadcast against (B, K, L, *F)."""
+    return w.to(like.dtype).reshape(w.shape + (1,) * (like.dim() - 2))
+
+
+def _check_states(x_t, uncond, source, target) -> None:
+    if x_t.dim() < 3:
+        raise ValueError(f"`x_t` must be (batch, segments, length, *features), got {tuple(x_t.shape)}.")
+    for name, t in (("uncond", uncond), ("source", source), ("target", target)):
+        if t.shape != x_t.shape:
+            raise ValueError(f"`{name}` must have the shape of `x_t` {tuple(x_t.shape)}, got {tuple(t.shape)}.")
+        if not torch.isfinite(t).all():
+            raise ValueError(f"`{name}` contains NaN or inf.")
+
+
+def _check_root_channels(root_channels: Sequence[int], x_t: torch.Tensor) -> tuple[int, ...]:
+    channels = tuple(int(c) for c in root_channels)
+    if channels and x_t.dim() < 4:
+        raise ValueError("`root_channels` needs a feature axis: `x_t` must be (batch, segments, length, channels).")
+    for c in channels:
+        if not 0 <= c < x_t.shape[3]:
+            raise ValueError(f"root channel {c} is out of range for {x_t.shape[3]} channels.")
+    return channels
+
+
+def _noise_level(prediction_type, alpha_bar, sigma, batch_size) -> NoiseLevel:
+    if prediction_type == "flow":
+        if sigma is None:
+            raise ValueError('`prediction_type="flow"` needs `sigma=` (the flow noise level), not `alpha_bar`.')
+        return NoiseLevel.from_flow_sigma(_per_batch(sigma, batch_size, "sigma"))
+    if alpha_bar is None:
+        raise ValueError(f"`prediction_type={prediction_type!r}` needs `alpha_bar=`.")
+    return NoiseLevel.from_alpha_bar(_per_batch(alpha_bar, batch_size, "alpha_bar"))
+
+
+def _per_batch(value, batch_size: int, name: str) -> torch.Tensor:
+    """A float or (B,) value as a float64 (B,) tensor."""
+    t = torch.as_tensor(value, dtype=torch.float64).detach().cpu()
+    if t.dim() == 0:
+        t = t.expand(batch_size)
+    if t.shape != (batch_size,):
+        raise ValueError(f"`{name}` must be a float or a ({batch_size},) tensor, got shape {tuple(t.shape)}.")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"`{name}` must be finite, got {t.tolist()}.")
+    return t.clone()

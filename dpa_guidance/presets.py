@@ -1,0 +1,41 @@
+"""Sampler presets that reproduce a known system's own long-form sampling."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from diffusers import DDIMScheduler
+
+from .sampling import LongRangeSampler, ModelFn
+
+
+@dataclass(frozen=True)
+class SamplingPreset:
+    """A configured sampler plus the ``sample()`` settings and guidance scale that go with it."""
+
+    sampler: LongRangeSampler
+    num_inference_steps: int
+    eta: float
+    guidance_scale: float | str
+
+
+def edge_scheduler() -> DDIMScheduler:
+    """EDGE's DDIM: cosine betas, x0 clamped to [-1, 1], trailing spacing (its ``linspace(-1, 999)``)."""
+    return DDIMScheduler(
+        num_train_timesteps=1000, beta_schedule="squaredcos_cap_v2", clip_sample=True, set_alpha_to_one=True,
+        timestep_spacing="trailing", prediction_type="sample",
+    )
+
+
+def edge_preset(model_fn: ModelFn, segment_length: int = 150, root_channels: Sequence[int] = (4, 5, 6),
+                max_batch_size: int | None = None) -> SamplingPreset:
+    """EDGE's long-form sampling (Tseng et al. 2023).
+
+    50 DDIM steps, eta 1, overlap L/2, eps re-derived from the clamped x0, guidance ``"edge_ramp"``;
+    ``root_channels`` default to EDGE's feature layout ``[4 contacts | 3 root | 6D rotations]``.
+    """
+    sampler = LongRangeSampler(model_fn, edge_scheduler(), prediction_type="sample", segment_length=segment_length,
+                               overlap=segment_length // 2, root_channels=root_channels,
+                               max_batch_size=max_batch_size, use_clipped_model_output=True)
+    return SamplingPreset(sampler=sampler, num_inference_steps=50, eta=1.0, guidance_scale="edge_ramp")

@@ -1,0 +1,368 @@
+"""Long-range sampling: K overlapping segments denoised together, hard-stitched, mixed per segment.
+
+The denoiser contract, used everywhere in this package::
+
+    model_fn(x, t, cond) -> prediction
+        x: (N, L, *F) noisy segments; t: (N,) timesteps in the scheduler's dtype;
+        cond: (N, *S) conditions stacked on dim 0 (class ids, embeddings, feature windows);
+        returns the model's native prediction (eps, x0, v or flow velocity), shaped like x.
+
+Per step (DESIGN.md section 2): one model call on a batch holding every segment's unconditional,
+source and target inputs; the guidance picks the weights; the mixed prediction is stitched
+(``P_k+1[:o] <- P_k[L-o:]``); every segment steps with the same stitched noise; the state overlaps are
+copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+from tqdm.auto import trange
+
+from .conversions import PREDICTION_TYPES, NoiseLevel, check_prediction_type, to_x0
+from .energy import stitch_overlaps
+from .guidance import ControlEnergyGuidance, TransitionGuidance
+
+ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class SampleResult:
+    """What :meth:`LongRangeSampler.sample` returns; per-step records are stacked over the steps."""
+
+    segments: torch.Tensor  # (B, K, L, *F) final segments, overlaps identical
+    sequence: torch.Tensor  # (B, L + (K-1)(L-o), *F) cross-faded long sequence
+    weights: torch.Tensor  # (steps, B, K) mixing weights used at each step
+    energy: torch.Tensor  # (steps, B) raw control energy sum_k mean(u_k^2) (c_t = 1)
+    overlap_cost: torch.Tensor  # (steps, B) overlap cost C before stitching
+    objective: torch.Tensor  # (steps, B) J with the step's c_t
+    energy_scale: torch.Tensor  # (steps, B) the c_t of each step
+    guidance_scale: torch.Tensor  # (steps,) the CFG weight of each step
+    timesteps: torch.Tensor  # (steps,)
+    diagnostics: list[dict] = field(default_factory=list)  # solver diagnostics per step
+
+
+def assemble_segments(segments: torch.Tensor, overlap: int) -> torch.Tensor:
+    """Overlap-add (B, K, L, *F) segments into (B, L + (K-1)(L-o), *F) with a linear cross-fade.
+
+    Each overlap is blended with weights ``(i + 1) / (o + 1)`` for the incoming segment; under hard
+    stitching the overlapping frames are identical, so the fade leaves them unchanged.
+    """
+    B, K, L = segments.shape[:3]
+    if not 0 <= overlap < L:
+        raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {L}, got {overlap}.")
+    hop = L - overlap
+    window = torch.ones(K, L, dtype=segments.dtype, device=segments.device)
+    if overlap > 0:
+        fade_in = torch.arange(1, overlap + 1, dtype=segments.dtype, device=segments.device) / (overlap + 1)
+        window[1:, :overlap] = fade_in
+        window[:-1, L - overlap :] = 1 - fade_in
+    total = L + (K - 1) * hop
+    trailing = segments.shape[3:]
+    out = segments.new_zeros((B, total) + trailing)
+    norm = segments.new_zeros(total)
+    for k in range(K):
+        w = window[k].reshape((L,) + (1,) * len(trailing))
+        out[:, k * hop : k * hop + L] += w * segments[:, k]
+        norm[k * hop : k * hop + L] += window[k]
+    return out / norm.reshape((total,) + (1,) * len(trailing))
+
+
+def slice_windows(sequence: torch.Tensor, length: int, stride: int) -> torch.Tensor:
+    """Cut (B, T, *F) into windows (B, W, length, *F) starting every ``stride`` frames."""
+    T = sequence.shape[1]
+    if not (0 < length <= T and stride > 0):
+        raise ValueError(f"need 0 < length <= {T} and stride > 0, got length={length}, stride={stride}.")
+    starts = range(0, T - length + 1, stride)
+    return torch.stack([sequence[:, s : s + length] for s in starts], dim=1)
+
+
+class LongRangeSampler:
+    """Samples K overlapping segments that travel from a source condition to a target condition.
+
+    Args:
+        model_fn: the denoiser (see the module docstring).
+        scheduler: a diffusers scheduler (DDIM, DDPM, DPM-Solver multistep, flow-matching Euler).
+        prediction_type: the model's output; default the scheduler's ``config.prediction_type``
+            (``"flow"`` for flow-matching schedulers); a mismatch with the scheduler is refused.
+        segment_length: frames per segment ``L``.
+        overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L`` (EDGE: L/2).
+        root_channels: feature channels of the root translation (for root alignment).
+        max_batch_size: split the model call (B * (3K - 2) segments) into chunks of this size.
+        use_clipped_model_output: passed to schedulers that take it (EDGE re-derives eps from the
+            clipped x0).
+    """
+
+    def __init__(
+        self,
+        model_fn: ModelFn,
+        scheduler,
+        prediction_type: str | None = None,
+        segment_length: int = 150,
+        overlap: int = 75,
+        root_channels: Sequence[int] = (),
+        max_batch_size: int | None = None,
+        use_clipped_model_output: bool = False,
+    ) -> None:
+        if not callable(model_fn):
+            raise TypeError("`model_fn` must be callable as model_fn(x, t, cond).")
+        self.model_fn = model_fn
+        self.scheduler = scheduler
+        self.prediction_type = _resolve_prediction_type(scheduler, prediction_type)
+        if int(segment_length) < 1:
+            raise ValueError(f"`segment_length` must be >= 1, got {segment_length}.")
+        if not 0 <= int(overlap) < int(segment_length):
+            raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment_length={segment_length}, "
+                             f"got {overlap}.")
+        if max_batch_size is not None and int(max_batch_size) < 1:
+            raise ValueError(f"`max_batch_size` must be None or >= 1, got {max_batch_size}.")
+        self.segment_length, self.overlap = int(segment_length), int(overlap)
+        self.root_channels = tuple(int(c) for c in root_channels)
+        self.max_batch_size = max_batch_size
+        self.use_clipped_model_output = use_clipped_model_output
+
+    @torch.no_grad()
+    def sample(
+        self,
+        source: torch.Tensor,
+        target: torch.Tensor,
+        null: torch.Tensor,
+        num_segments: int,
+        batch_size: int = 1,
+        feature_dim: int | Sequence[int] = (),
+        guidance: TransitionGuidance | None = None,
+        num_inference_steps: int = 50,
+        eta: float = 0.0,
+        generator: torch.Generator | None = None,
+        latents: torch.Tensor | None = None,
+        per_segment: bool | None = None,
+        callback: Callable[[dict], None] | None = None,
+        progress: bool = True,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> SampleResult:
+        """Run the reverse process and return the segments, the long sequence and per-step records.
+
+        Args:
+            source: the source condition (first segment); a leading K axis gives each segment its own.
+            target: the target condition (last segment), same layout.
+            null: the unconditional condition, same layout.
+            num_segments: K >= 2.
+            batch_size: B.
+            feature_dim: trailing feature shape F (an int or a tuple).
+            guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
+            num_inference_steps: denoising steps (>= 1).
+            eta: DDIM noise (0 deterministic, 1 ancestral as EDGE); schedulers without eta ignore it.
+            generator: seeds the initial noise and the per-step noise.
+            latents: (B, K, L, *F) initial noise instead of a draw (stitched on entry).
+            per_segment: whether conditions carry a leading K axis; None infers it (see
+                ``_segment_conditions``).
+            callback: called after every step with ``{"i", "t", "x", "denoised", "weights"}``.
+            progress: show a tqdm bar.
+            device: where the state lives (default: the latents', or CPU).
+            dtype: the state's dtype when drawn here (default float32).
+        """
+        guidance = ControlEnergyGuidance() if guidance is None else guidance
+        if not isinstance(guidance, TransitionGuidance):
+            raise TypeError("`guidance` must be a ControlEnergyGuidance or ScheduleGuidance, "
+                            f"got {type(guidance).__name__}.")
+        K, B, N = int(num_segments), int(batch_size), int(num_inference_steps)
+        if K < 2:
+            raise ValueError(f"`num_segments` must be >= 2 (source and target), got {num_segments}.")
+        if B < 1:
+            raise ValueError(f"`batch_size` must be >= 1, got {batch_size}.")
+        if N < 1:
+            raise ValueError(f"`num_inference_steps` must be >= 1, got {num_inference_steps}.")
+        if not eta >= 0:
+            raise ValueError(f"`eta` must be >= 0, got {eta}.")
+        shape = (B, K, self.segment_length) + _feature_shape(feature_dim)
+        x = self._initial_state(shape, latents, generator, device, dtype)
+        conds = _segment_conditions((null, source, target), K, per_segment, x.device)
+        need_source, need_target = (m.to(x.device) for m in guidance.required_predictions(K))
+
+        self.scheduler.set_timesteps(N, device=x.device)
+        timesteps = self.scheduler.timesteps
+        step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
+        records: dict[str, list] = {k: [] for k in ("w", "E", "C", "J", "c", "s", "diag")}
+        previous = None
+        for i in trange(len(timesteps), disable=not progress, desc="sampling"):
+            t = timesteps[i]
+            level, level_next, noise_std, alpha_bar, sigma = self._levels(i, eta)
+            U, A, T = self._predict(x, t, conds, need_source, need_target, i)
+            s = guidance.guidance_scale_at(i, len(timesteps))
+            c_t = guidance.energy_scale(level, level_next, noise_std).expand(B)
+            problem = guidance.build_problem(
+                x, U, A, T, prediction_type=self.prediction_type, overlap=self.overlap,
+                root_channels=self.root_channels, guidance_scale=s, alpha_bar=alpha_bar, sigma=sigma,
+                energy_scale=c_t,
+            )
+            w, diag = guidance.choose_weights(problem, step=i, num_steps=len(timesteps), previous=previous,
+                                              generator=generator)
+            previous = w
+            prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:]
+            if noise_in_step:
+                step_kwargs["variance_noise"] = stitch_overlaps(_randn(shape, generator, x), self.overlap)
+            x = self.scheduler.step(prediction, t, x, **step_kwargs).prev_sample
+            x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
+            for key, value in (("w", w), ("E", problem.energy(w)), ("C", problem.overlap_cost(w)),
+                               ("J", problem.objective(w)), ("c", c_t), ("s", s), ("diag", diag)):
+                records[key].append(value)
+            if callback is not None:
+                denoised = to_x0(prediction, problem.x_t, self.prediction_type, level)
+                callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": w})
+        return SampleResult(
+            segments=x,
+            sequence=assemble_segments(x, self.overlap),
+            weights=torch.stack(records["w"]),
+            energy=torch.stack(records["E"]),
+            overlap_cost=torch.stack(records["C"]),
+            objective=torch.stack(records["J"]),
+            energy_scale=torch.stack(records["c"]),
+            guidance_scale=torch.tensor(records["s"], dtype=torch.float64),
+            timesteps=timesteps.detach().cpu().clone(),
+            diagnostics=records["diag"],
+        )
+
+    # ---------------------------------------------------------------------------------- internals
+    def _initial_state(self, shape, latents, generator, device, dtype) -> torch.Tensor:
+        if latents is not None:
+            if tuple(latents.shape) != shape:
+                raise ValueError(f"`latents` must be (batch, segments, length, *features) = {shape}, "
+                                 f"got {tuple(latents.shape)}.")
+            if not torch.isfinite(latents).all():
+                raise ValueError("`latents` contains NaN or inf.")
+            x = latents.to(device) if device is not None else latents
+        else:
+            like = torch.empty(0, device=device, dtype=dtype)
+            x = _randn(shape, generator, like) * self.scheduler.init_noise_sigma
+        return stitch_overlaps(x, self.overlap)
+
+    def _step_kwargs(self, eta: float, generator) -> tuple[dict, bool]:
+        """Keyword arguments for ``scheduler.step`` and whether stitched noise is passed each step."""
+        params = inspect.signature(self.scheduler.step).parameters
+        kwargs: dict = {}
+        if "eta" in params:
+            kwargs["eta"] = float(eta)
+        if "use_clipped_model_output" in params:
+            kwargs["use_clipped_model_output"] = self.use_clipped_model_output
+        stochastic = eta > 0 if "eta" in params else _is_stochastic(self.scheduler)
+        noise_in_step = "variance_noise" in params and stochastic
+        if not noise_in_step and "generator" in params:
+            kwargs["generator"] = generator  # the state constraint alone keeps the overlaps
+        return kwargs, noise_in_step
+
+    def _levels(self, i: int, eta: float):
+        """Noise levels of step i and of the next step, the step's noise std, and alpha_bar / sigma."""
+        sched = self.scheduler
+        if self.prediction_type == "flow":
+            sigmas = sched.sigmas.detach().cpu().to(torch.float64)
+            sigma, sigma_next = sigmas[i], sigmas[i + 1]
+            return (NoiseLevel.from_flow_sigma(sigma), NoiseLevel.from_flow_sigma(sigma_next),
+                    torch.tensor(0.0, dtype=torch.float64), None, sigma)
+        abar_table = sched.alphas_cumprod.detach().cpu().to(torch.float64)
+        timesteps = sched.timesteps
+        abar = abar_table[int(timesteps[i])]
+        if i + 1 < len(timesteps):
+            abar_next = abar_table[int(timesteps[i + 1])]
+        else:
+            abar_next = torch.as_tensor(getattr(sched, "final_alpha_cumprod", 1.0), dtype=torch.float64).cpu()
+        if "eta" in inspect.signature(sched.step).parameters:
+            std_eta = float(eta)
+        else:
+            std_eta = 1.0 if _is_stochastic(sched) else 0.0
+        noise_std = std_eta * ((1 - abar_next) / (1 - abar) * (1 - abar / abar_next)).clamp_min(0).sqrt()
+        return NoiseLevel.from_alpha_bar(abar), NoiseLevel.from_alpha_bar(abar_next), noise_std, abar, None
+
+    def _predict(self, x, t, conds, need_source, need_target, step):
+        """One model call (chunked by ``max_batch_size``) -> U, A, B predictions, each (B, K, L, *F)."""
+        B, K = x.shape[:2]
+        null_c, source_c, target_c = conds
+        parts = [(torch.ones(K, dtype=torch.bool, device=x.device), null_c),
+                 (need_source, source_c), (need_target, target_c)]
+        xs = [x[:, mask].flatten(0, 1) for mask, _ in parts]
+        cs = [c[mask].unsqueeze(0).expand((B,) + c[mask].shape).flatten(0, 1) for mask, c in parts]
+        out = self._call_model(torch.cat(xs), t, torch.cat(cs), step)
+        U, src, tgt = torch.split(out, [len(v) for v in xs])
+        U = U.reshape(x.shape)
+        A, T = torch.empty_like(U), torch.empty_like(U)
+        A[:, need_source] = src.reshape((B, -1) + x.shape[2:])
+        T[:, need_target] = tgt.reshape((B, -1) + x.shape[2:])
+        A[:, ~need_source] = T[:, ~need_source]  # weight 1 there: the source term vanishes
+        T[:, ~need_target] = A[:, ~need_target]  # weight 0 there: the target term vanishes
+        return U, A, T
+
+    def _call_model(self, x, t, cond, step) -> torch.Tensor:
+        n = x.shape[0]
+        chunk = self.max_batch_size or n
+        ts = t.expand(n)
+        outs = [self.model_fn(x[i : i + chunk], ts[i : i + chunk], cond[i : i + chunk]) for i in range(0, n, chunk)]
+        out = torch.cat(outs) if len(outs) > 1 else outs[0]
+        if out.shape != x.shape:
+            raise ValueError(f"model_fn must return a prediction shaped like x {tuple(x.shape)}, "
+                             f"got {tuple(out.shape)}.")
+        if not torch.isfinite(out).all():
+            raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
+        return out.to(x.dtype)
+
+
+def _resolve_prediction_type(scheduler, prediction_type: str | None) -> str:
+    """The model's prediction type, checked against what the scheduler expects."""
+    config = getattr(scheduler, "config", {})
+    is_flow = "FlowMatch" in type(scheduler).__name__
+    expected = "flow" if is_flow else config.get("prediction_type", None)
+    if prediction_type is None:
+        if expected is None:
+            raise ValueError("`prediction_type` is required: the scheduler does not declare one.")
+        return check_prediction_type(expected)
+    check_prediction_type(prediction_type)
+    if expected is not None and prediction_type != expected:
+        raise ValueError(f"`prediction_type={prediction_type!r}` disagrees with the scheduler's "
+                         f"{expected!r}; configure the scheduler with the model's prediction type "
+                         f"(one of {PREDICTION_TYPES}).")
+    return prediction_type
+
+
+def _is_stochastic(scheduler) -> bool:
+    """Whether a scheduler without an ``eta`` argument injects noise at each step."""
+    algorithm = str(getattr(scheduler, "config", {}).get("algorithm_type", ""))
+    return "DDPM" in type(scheduler).__name__ or algorithm.startswith("sde")
+
+
+def _feature_shape(feature_dim) -> tuple[int, ...]:
+    shape = (int(feature_dim),) if isinstance(feature_dim, int) else tuple(int(d) for d in feature_dim)
+    if any(d < 1 for d in shape):
+        raise ValueError(f"`feature_dim` entries must be >= 1, got {feature_dim}.")
+    return shape
+
+
+def _segment_conditions(conds, num_segments: int, per_segment: bool | None, device) -> list[torch.Tensor]:
+    """Each condition as (K, *S): shared ones are repeated, per-segment ones (leading K axis) kept.
+
+    With ``per_segment=None`` a condition counts as per-segment when it has one more dimension than the
+    smallest of the three and that dimension is K.
+    """
+    conds = [torch.as_tensor(c, device=device) for c in conds]
+    min_dim = min(c.dim() for c in conds)
+    out = []
+    for name, c in zip(("null", "source", "target"), conds):
+        segmented = per_segment if per_segment is not None else (c.dim() == min_dim + 1 and c.shape[0] == num_segments)
+        if segmented:
+            if c.dim() == 0 or c.shape[0] != num_segments:
+                raise ValueError(f"per-segment `{name}` must have a leading axis of {num_segments} segments, "
+                                 f"got shape {tuple(c.shape)}.")
+            out.append(c)
+        else:
+            out.append(c.unsqueeze(0).expand((num_segments,) + c.shape))
+    base = {tuple(c.shape[1:]) for c in out}
+    if len(base) != 1:
+        raise ValueError(f"source, target and null conditions must share one shape per segment, got {sorted(base)}.")
+    return out
+
+
+def _randn(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """Standard normal noise drawn on the generator's device, moved to ``like``'s device and dtype."""
+    gen_device = generator.device if generator is not None else like.device
+    return torch.randn(shape, generator=generator, device=gen_device, dtype=like.dtype).to(like.device)

@@ -1,0 +1,100 @@
+"""Heuristic transition schedules ``f(u) -> w`` over segment positions, and per-step guidance scales.
+
+A schedule maps the normalised segment position ``u_k = k / (K - 1)`` in [0, 1] to a mixing weight,
+with ``f(0) = 0`` (source) and ``f(1) = 1`` (target). The paper compares linear, sigmoid and sine
+schedules without giving their shapes; the definitions below are this project's (DESIGN.md section 2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+Schedule = Callable[[torch.Tensor], torch.Tensor]
+
+SIGMOID_STEEPNESS = 10.0
+EDGE_GUIDANCE_SCALE = 2.0  # EDGE's guidance_weight
+GUIDANCE_SCALE_SCHEDULES = ("edge_ramp",)
+
+
+def linear_schedule(u: torch.Tensor) -> torch.Tensor:
+    """``f(u) = u``."""
+    return u.clone()
+
+
+def sigmoid_schedule(u: torch.Tensor) -> torch.Tensor:
+    """Logistic ``z(u) = sigmoid(10 (u - 1/2))`` rescaled so that ``f(0) = 0`` and ``f(1) = 1``."""
+    z0 = 1 / (1 + math.exp(0.5 * SIGMOID_STEEPNESS))  # z(0); z(1) = 1 - z(0)
+    z1 = 1 - z0
+    return (torch.sigmoid(SIGMOID_STEEPNESS * (u - 0.5)) - z0) / (z1 - z0)
+
+
+def sine_schedule(u: torch.Tensor) -> torch.Tensor:
+    """``f(u) = sin(pi u / 2)``: fast departure from the source, slow arrival at the target."""
+    return torch.sin(0.5 * math.pi * u)
+
+
+def cosine_schedule(u: torch.Tensor) -> torch.Tensor:
+    """``f(u) = (1 - cos(pi u)) / 2``: slow at both ends."""
+    return 0.5 * (1 - torch.cos(math.pi * u))
+
+
+SCHEDULES: dict[str, Schedule] = {
+    "linear": linear_schedule,
+    "sigmoid": sigmoid_schedule,
+    "sine": sine_schedule,
+    "cosine": cosine_schedule,
+}
+
+
+def get_schedule(schedule: str | Schedule) -> Schedule:
+    """Resolve a schedule name (one of ``SCHEDULES``) or pass a callable through."""
+    if callable(schedule):
+        return schedule
+    if schedule not in SCHEDULES:
+        raise ValueError(f"unknown schedule {schedule!r}; choose one of {tuple(SCHEDULES)} or pass a callable.")
+    return SCHEDULES[schedule]
+
+
+def schedule_name(schedule: str | Schedule) -> str | None:
+    """The registered name of a schedule (for configs), or None for a user callable."""
+    if isinstance(schedule, str):
+        get_schedule(schedule)
+        return schedule
+    return next((name for name, fn in SCHEDULES.items() if fn is schedule), None)
+
+
+def schedule_weights(schedule: str | Schedule, num_segments: int, **like) -> torch.Tensor:
+    """Weights ``f(k / (K - 1))`` for K segments, (K,), checked to be finite."""
+    u = torch.linspace(0.0, 1.0, num_segments, **like)
+    w = get_schedule(schedule)(u)
+    if not isinstance(w, torch.Tensor) or w.shape != u.shape:
+        raise ValueError(f"a schedule must map a ({num_segments},) tensor to a ({num_segments},) tensor.")
+    if not torch.isfinite(w).all():
+        raise ValueError(f"schedule {schedule!r} returned non-finite weights {w.tolist()}.")
+    return w
+
+
+def check_guidance_scale(guidance_scale: float | str) -> float | str:
+    """Validate a constant guidance scale or a named per-step schedule."""
+    if isinstance(guidance_scale, str):
+        if guidance_scale not in GUIDANCE_SCALE_SCHEDULES:
+            raise ValueError(f"`guidance_scale` must be a number or one of {GUIDANCE_SCALE_SCHEDULES}, "
+                             f"got {guidance_scale!r}.")
+        return guidance_scale
+    if not math.isfinite(float(guidance_scale)):
+        raise ValueError(f"`guidance_scale` must be finite, got {guidance_scale}.")
+    return float(guidance_scale)
+
+
+def guidance_scale_at(guidance_scale: float | str, step: int, num_steps: int) -> float:
+    """The guidance scale of denoising step ``step`` of ``num_steps``.
+
+    ``"edge_ramp"`` is EDGE's long-form ramp ``min(s, 2 s i / (N - 1))`` with EDGE's ``s = 2``.
+    """
+    if guidance_scale == "edge_ramp":
+        s = EDGE_GUIDANCE_SCALE
+        return s if num_steps < 2 else min(s, 2 * s * step / (num_steps - 1))
+    return float(guidance_scale)

@@ -1,0 +1,23 @@
+import pytest
+import torch
+from diffusers import DDIMScheduler
+
+from dpa_guidance.testing import GaussianClassModel
+
+CONVENTIONS = ("epsilon", "sample", "v_prediction")
+
+
+def make_problem_tensors(B=2, K=4, L=8, D=5, seed=0, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    shape = (B, K, L, D)
+    return [torch.randn(shape, generator=g, dtype=dtype) for _ in range(4)]
+
+
+@pytest.fixture
+def ddim():
+    return DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type="sample", clip_sample=False)
+
+
+def gaussian_model(scheduler, L=12, D=3, prediction_type="sample"):
+    means = torch.tensor([[-1.0, 0.5, 0.0], [1.0, -0.5, 0.3], [0.0, 1.0, -1.0]])[:, :D]
+    return GaussianClassModel(means, L, prediction_type=prediction_type, alphas_cumprod=scheduler.alphas_cumprod)
