@@ -2,9 +2,36 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
+from .losses import EdgeLossConfig, edge_loss
+from .model import DanceDecoder
+from .representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
+from .sampling import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
+from .skeleton import SMPL_22, SMPL_24, forward_kinematics
+
 try:
     __version__ = version("dpa-guidance")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0.0.0"
 
-__all__ = ["__version__"]
+__all__ = [
+    "FPS",
+    "NULL_CLASS",
+    "ROOT_CHANNELS",
+    "SMPL_22",
+    "SMPL_24",
+    "DanceDecoder",
+    "EdgeLossConfig",
+    "MinMaxNormalizer",
+    "edge_loss",
+    "edge_sampling_preset",
+    "features_to_motion",
+    "forward_kinematics",
+    "load_edge_checkpoint",
+    "load_model_with_normalizer",
+    "make_model_fn",
+    "motion_to_features",
+    "null_condition",
+    "save_model_with_normalizer",
+    "__version__",
+]

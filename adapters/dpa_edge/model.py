@@ -1,0 +1,387 @@
+"""EDGE's DanceDecoder (Tseng et al. 2023), re-implemented from its architecture, as a diffusers model.
+
+A FiLM transformer decoder over motion frames, conditioned through cross-attention on a 2-layer encoded
+condition sequence (plus 2 time tokens) and through FiLM on the timestep embedding plus a pooled condition.
+Parameter and buffer names follow EDGE's state dict, so an original EDGE checkpoint loads strictly
+(`dpa_edge.checkpoint`). Two conditionings:
+
+- EDGE's own: a per-frame feature sequence (B, L, cond_feature_dim), e.g. 4800-d Jukebox or 35-d librosa;
+- the M-DPA paper's style classes: a class id (B,) embedded to the latent width and broadcast to the L frame
+  tokens before the same condition encoder, so every EDGE module keeps its shape.
+
+Either way the unconditional output is EDGE's learned null (`null_cond_embed` replaces the encoded condition
+tokens and `null_cond_hidden` the pooled condition), selected per item by `keep_mask` or drawn with
+`cond_drop_prob` (1.0: all unconditional).
+
+Notation: B batch, L frames, D latent width (`latent_dim`), F motion features (`nfeats`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from diffusers.configuration_utils import ConfigMixin, register_to_config
+from diffusers.models.modeling_utils import ModelMixin
+from torch import nn
+from torch.nn import functional as F  # noqa: N812
+
+__all__ = ["DanceDecoder", "RotaryEmbedding"]
+
+ROTARY_THETA = 10000.0
+"""Base of the rotary frequencies (EDGE uses rotary-embedding-torch's default)."""
+
+
+class RotaryEmbedding(nn.Module):
+    """Rotary position embedding over the last dimension, adjacent channel pairs rotated together.
+
+    ``freqs[i] = theta ** (-2i / dim)`` for i < dim/2, each repeated twice (interleaved), applied at positions
+    0..n-1 along dim -2: ``x * cos + rotate_half(x) * sin``. EDGE applies it to the full hidden state.
+    """
+
+    def __init__(self, dim: int, theta: float = ROTARY_THETA) -> None:
+        super().__init__()
+        if dim <= 0 or dim % 2:
+            raise ValueError(f"`dim` must be a positive even number, got {dim}")
+        exponents = torch.arange(0, dim, 2, dtype=torch.float32) / dim
+        self.register_buffer("freqs", 1.0 / theta**exponents)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Rotate `x` (..., n, dim) by the angles of positions 0..n-1."""
+        positions = torch.arange(x.shape[-2], device=x.device, dtype=self.freqs.dtype)
+        angles = torch.repeat_interleave(positions[:, None] * self.freqs, 2, dim=-1)
+        return x * angles.cos().to(x.dtype) + _rotate_half(x) * angles.sin().to(x.dtype)
+
+
+def _rotate_half(x: torch.Tensor) -> torch.Tensor:
+    """Map each adjacent channel pair (a, b) to (-b, a)."""
+    pairs = x.unflatten(-1, (-1, 2))
+    return torch.stack((-pairs[..., 1], pairs[..., 0]), dim=-1).flatten(-2)
+
+
+class SinusoidalPosEmb(nn.Module):
+    """Sinusoidal timestep embedding ``cat(sin(t f), cos(t f))`` with ``f_i = 10000^(-i/(dim/2 - 1))``."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        """Embed floating-point timesteps (B,) to (B, dim), in their dtype."""
+        half = self.dim // 2
+        freqs = torch.exp(torch.arange(half, device=t.device) * -(math.log(10000.0) / (half - 1)))
+        angles = t[:, None] * freqs.to(t.dtype)[None, :]
+        return torch.cat((angles.sin(), angles.cos()), dim=-1)
+
+
+class DenseFiLM(nn.Module):
+    """FiLM parameters from the time/condition vector: ``Linear(Mish(t))`` split into (scale, shift)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.block = nn.Sequential(nn.Mish(), nn.Linear(dim, dim * 2))
+
+    def forward(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Map (B, D) to a (scale, shift) pair, each (B, 1, D)."""
+        scale, shift = self.block(t)[:, None, :].chunk(2, dim=-1)
+        return scale, shift
+
+
+def _film(x: torch.Tensor, scale_shift: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """Feature-wise affine ``(scale + 1) * x + shift``."""
+    scale, shift = scale_shift
+    return (scale + 1) * x + shift
+
+
+class RotaryEncoderLayer(nn.Module):
+    """Pre-norm transformer encoder layer whose self-attention sees rotary-rotated queries and keys.
+
+    ``x += SA(q=k=rot(n1(x)), v=n1(x)); x += FF(n2(x))``, GELU feed-forward, as EDGE's condition encoder.
+    """
+
+    def __init__(self, dim: int, num_heads: int, ff_size: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.linear1 = nn.Linear(dim, ff_size)
+        self.dropout = nn.Dropout(dropout)
+        self.linear2 = nn.Linear(ff_size, dim)
+        self.norm1 = nn.LayerNorm(dim)
+        self.norm2 = nn.LayerNorm(dim)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+        self.rotary = RotaryEmbedding(dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Encode tokens (B, n, D)."""
+        h = self.norm1(x)
+        qk = self.rotary(h)
+        x = x + self.dropout1(self.self_attn(qk, qk, h, need_weights=False)[0])
+        h = self.norm2(x)
+        return x + self.dropout2(self.linear2(self.dropout(F.gelu(self.linear1(h)))))
+
+
+class FiLMDecoderLayer(nn.Module):
+    """Pre-norm decoder layer: self-attention, cross-attention on the condition memory, feed-forward.
+
+    Each sub-block's output is FiLM-modulated by the time/condition vector before the residual add;
+    queries and keys (not values) are rotary-rotated, memory positions counted from 0.
+    """
+
+    def __init__(self, dim: int, num_heads: int, ff_size: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.multihead_attn = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.linear1 = nn.Linear(dim, ff_size)
+        self.dropout = nn.Dropout(dropout)
+        self.linear2 = nn.Linear(ff_size, dim)
+        self.norm1 = nn.LayerNorm(dim)
+        self.norm2 = nn.LayerNorm(dim)
+        self.norm3 = nn.LayerNorm(dim)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+        self.dropout3 = nn.Dropout(dropout)
+        self.film1 = DenseFiLM(dim)
+        self.film2 = DenseFiLM(dim)
+        self.film3 = DenseFiLM(dim)
+        self.rotary = RotaryEmbedding(dim)
+
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Decode frame tokens (B, L, D) given memory tokens (B, M, D) and the FiLM vector (B, D)."""
+        h = self.norm1(x)
+        qk = self.rotary(h)
+        attended = self.dropout1(self.self_attn(qk, qk, h, need_weights=False)[0])
+        x = x + _film(attended, self.film1(t))
+        h = self.norm2(x)
+        crossed = self.multihead_attn(self.rotary(h), self.rotary(memory), memory, need_weights=False)[0]
+        x = x + _film(self.dropout2(crossed), self.film2(t))
+        h = self.norm3(x)
+        fed = self.dropout3(self.linear2(self.dropout(F.gelu(self.linear1(h)))))
+        return x + _film(fed, self.film3(t))
+
+
+class DecoderStack(nn.Module):
+    """The decoder layers applied in turn (a module so that the state-dict keys read `stack.{i}`)."""
+
+    def __init__(self, layers: list[FiLMDecoderLayer]) -> None:
+        super().__init__()
+        self.stack = nn.ModuleList(layers)
+
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Run every layer on (B, L, D)."""
+        for layer in self.stack:
+            x = layer(x, memory, t)
+        return x
+
+
+class DanceDecoder(ModelMixin, ConfigMixin):
+    """EDGE's x0-predicting motion denoiser, conditioned on a feature sequence or on a style class.
+
+    Defaults are EDGE's sizes (49,464,471 parameters with 4800-d features, 47,024,791 with 35-d).
+
+    Args:
+        nfeats: motion features per frame F (151 = EDGE's 24 joints, 139 = the paper's 22).
+        seq_len: the longest number of frames L (EDGE: 150 = 5 s at 30 fps); sets `null_cond_embed`.
+        latent_dim: transformer width D (even, divisible by `num_heads`).
+        ff_size: feed-forward width.
+        num_layers: decoder layers (the condition encoder always has 2).
+        num_heads: attention heads.
+        dropout: dropout probability in every attention and feed-forward block.
+        cond_feature_dim: width of EDGE's per-frame condition features; ``None`` for a class model.
+        num_classes: number of style classes of a class-conditioned model; ``None`` for EDGE's features.
+            Exactly one of `cond_feature_dim` and `num_classes` is set.
+    """
+
+    @register_to_config
+    def __init__(
+        self,
+        nfeats: int = 151,
+        seq_len: int = 150,
+        latent_dim: int = 512,
+        ff_size: int = 1024,
+        num_layers: int = 8,
+        num_heads: int = 8,
+        dropout: float = 0.1,
+        cond_feature_dim: int | None = 4800,
+        num_classes: int | None = None,
+    ) -> None:
+        super().__init__()
+        _check_sizes(nfeats, seq_len, latent_dim, ff_size, num_layers, num_heads, dropout)
+        _check_conditioning(cond_feature_dim, num_classes)
+        d = latent_dim
+        self.null_cond_embed = nn.Parameter(torch.randn(1, seq_len, d))
+        self.null_cond_hidden = nn.Parameter(torch.randn(1, d))
+        self.rotary = RotaryEmbedding(d)  # EDGE keeps one at the top level too (only its layers' are used)
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(d), nn.Linear(d, d * 4), nn.Mish())
+        self.to_time_cond = nn.Sequential(nn.Linear(d * 4, d))
+        self.to_time_tokens = nn.Sequential(nn.Linear(d * 4, d * 2))
+        self.norm_cond = nn.LayerNorm(d)
+        self.input_projection = nn.Linear(nfeats, d)
+        self.cond_encoder = nn.Sequential(*(RotaryEncoderLayer(d, num_heads, ff_size, dropout) for _ in range(2)))
+        if num_classes is None:
+            self.cond_projection = nn.Linear(cond_feature_dim, d)
+        else:
+            self.class_embedding = nn.Embedding(num_classes, d)
+        self.non_attn_cond_projection = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        layers = [FiLMDecoderLayer(d, num_heads, ff_size, dropout) for _ in range(num_layers)]
+        self.seqTransDecoder = DecoderStack(layers)  # noqa: N815 - EDGE's state-dict name
+        self.final_layer = nn.Linear(d, nfeats)
+
+    @property
+    def is_class_conditional(self) -> bool:
+        """Whether the condition is a style class id (else EDGE's feature sequence)."""
+        return self.config.num_classes is not None
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        cond: torch.Tensor,
+        cond_drop_prob: float = 0.0,
+        keep_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Predict the clean motion x0 from the noisy motion `x` at timesteps `t`.
+
+        Args:
+            x: (B, L, nfeats) noisy motion, L <= `seq_len`.
+            t: (B,) or scalar integer timesteps 0..999 (the raw index, as EDGE).
+            cond: (B, L, cond_feature_dim) features, or (B,) long class ids in [0, num_classes). Entries
+                of items with `keep_mask` False are ignored (they may hold anything, e.g. NaN or -1).
+            cond_drop_prob: probability of replacing an item's condition by the learned null (EDGE trains
+                with 0.25); 1.0 gives the unconditional output.
+            keep_mask: optional (B,) bool, False = unconditional for that item; combined (and) with the
+                random drop.
+            generator: random source for the drop when 0 < `cond_drop_prob` < 1.
+
+        Returns:
+            (B, L, nfeats) predicted x0.
+        """
+        batch, frames = self._check_x(x)
+        t = _check_timesteps(t, batch)
+        keep = _keep_mask(keep_mask, cond_drop_prob, batch, x.device, generator)
+        cond_tokens = self._embed_condition(cond, keep_mask, batch, frames)
+        cond_tokens = self.cond_encoder(cond_tokens)
+        cond_tokens = torch.where(keep[:, None, None], cond_tokens, self.null_cond_embed[:, :frames].to(x.dtype))
+        cond_hidden = self.non_attn_cond_projection(cond_tokens.mean(dim=-2))
+        cond_hidden = torch.where(keep[:, None], cond_hidden, self.null_cond_hidden.to(x.dtype))
+        t_hidden = self.time_mlp(t.to(self.dtype))
+        film_vector = self.to_time_cond(t_hidden) + cond_hidden
+        t_tokens = self.to_time_tokens(t_hidden).unflatten(-1, (2, -1))
+        memory = self.norm_cond(torch.cat((cond_tokens, t_tokens), dim=-2))
+        hidden = self.seqTransDecoder(self.input_projection(x), memory, film_vector)
+        return self.final_layer(hidden)
+
+    def guided_forward(
+        self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, guidance_weight: float
+    ) -> torch.Tensor:
+        """EDGE's classifier-free guidance: ``unc + (cond - unc) * guidance_weight``, in one batched call."""
+        batch = x.shape[0]
+        t = _check_timesteps(t, batch)
+        keep = torch.cat((torch.ones(batch, dtype=torch.bool), torch.zeros(batch, dtype=torch.bool)))
+        both = self(torch.cat((x, x)), torch.cat((t, t)), torch.cat((cond, cond)), keep_mask=keep.to(x.device))
+        conditioned, unconditioned = both.chunk(2)
+        return unconditioned + (conditioned - unconditioned) * guidance_weight
+
+    def _check_x(self, x: torch.Tensor) -> tuple[int, int]:
+        """Validate the noisy motion and return (B, L)."""
+        nfeats, seq_len = self.config.nfeats, self.config.seq_len
+        if x.dim() != 3 or x.shape[-1] != nfeats:
+            raise ValueError(f"`x` must be (batch, frames, {nfeats}), got {tuple(x.shape)}")
+        if not 1 <= x.shape[1] <= seq_len:
+            raise ValueError(f"`x` must have 1 to seq_len={seq_len} frames, got {x.shape[1]}")
+        return x.shape[0], x.shape[1]
+
+    def _embed_condition(
+        self, cond: torch.Tensor, keep_mask: torch.Tensor | None, batch: int, frames: int
+    ) -> torch.Tensor:
+        """Turn the condition into (B, L, D) tokens for the condition encoder."""
+        given = torch.ones(batch, dtype=torch.bool, device=cond.device) if keep_mask is None else keep_mask
+        if self.is_class_conditional:
+            ids = _check_class_ids(cond, given, batch, self.config.num_classes)
+            return self.class_embedding(ids)[:, None, :].expand(batch, frames, -1)
+        width = self.config.cond_feature_dim
+        if cond.dim() != 3 or tuple(cond.shape) != (batch, frames, width):
+            raise ValueError(
+                f"`cond` must be (batch, frames, cond_feature_dim) = ({batch}, {frames}, {width}) "
+                f"to match `x`, got {tuple(cond.shape)}"
+            )
+        features = torch.where(given[:, None, None], cond, torch.zeros((), dtype=cond.dtype, device=cond.device))
+        return self.cond_projection(features.to(self.input_projection.weight.dtype))
+
+
+def _check_sizes(
+    nfeats: int, seq_len: int, latent_dim: int, ff_size: int, num_layers: int, num_heads: int, dropout: float
+) -> None:
+    """Refuse model sizes that cannot build."""
+    for name, value in (
+        ("nfeats", nfeats), ("seq_len", seq_len), ("latent_dim", latent_dim), ("ff_size", ff_size),
+        ("num_layers", num_layers), ("num_heads", num_heads),
+    ):  # fmt: skip
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"`{name}` must be a positive int, got {value!r}")
+    if latent_dim % num_heads or latent_dim % 2 or latent_dim < 4:
+        raise ValueError(f"`latent_dim` must be even, >= 4 and divisible by `num_heads`={num_heads}, got {latent_dim}")
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"`dropout` must be in [0, 1), got {dropout}")
+
+
+def _check_conditioning(cond_feature_dim: int | None, num_classes: int | None) -> None:
+    """Require exactly one conditioning: a feature width or a number of classes."""
+    if (cond_feature_dim is None) == (num_classes is None):
+        raise ValueError(
+            "set exactly one of `cond_feature_dim` (EDGE's per-frame features) and `num_classes` (style "
+            f"classes; then pass cond_feature_dim=None), got cond_feature_dim={cond_feature_dim}, "
+            f"num_classes={num_classes}"
+        )
+    value, name = (cond_feature_dim, "cond_feature_dim") if num_classes is None else (num_classes, "num_classes")
+    if not isinstance(value, int) or value < 1:
+        raise ValueError(f"`{name}` must be a positive int, got {value!r}")
+
+
+def _check_timesteps(t: torch.Tensor, batch: int) -> torch.Tensor:
+    """Return the timesteps as a (B,) tensor (a scalar is broadcast)."""
+    t = torch.as_tensor(t)
+    if t.dim() == 0:
+        t = t.expand(batch)
+    if tuple(t.shape) != (batch,):
+        raise ValueError(f"`t` must be a scalar or ({batch},) to match `x`, got {tuple(t.shape)}")
+    return t
+
+
+def _keep_mask(
+    keep_mask: torch.Tensor | None,
+    cond_drop_prob: float,
+    batch: int,
+    device: torch.device,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
+    """Combine the explicit keep mask with EDGE's random condition drop into one (B,) bool mask."""
+    if not 0.0 <= cond_drop_prob <= 1.0:
+        raise ValueError(f"`cond_drop_prob` must be in [0, 1], got {cond_drop_prob}")
+    if keep_mask is None:
+        keep = torch.ones(batch, dtype=torch.bool, device=device)
+    elif keep_mask.dtype != torch.bool or tuple(keep_mask.shape) != (batch,):
+        raise ValueError(
+            f"`keep_mask` must be a ({batch},) bool tensor, got {keep_mask.dtype} {tuple(keep_mask.shape)}"
+        )
+    else:
+        keep = keep_mask.to(device)
+    if cond_drop_prob == 1.0:
+        return torch.zeros_like(keep)
+    if cond_drop_prob > 0.0:
+        draw = torch.rand(batch, generator=generator, device=device if generator is None else generator.device)
+        keep = keep & (draw.to(device) >= cond_drop_prob)
+    return keep
+
+
+def _check_class_ids(cond: torch.Tensor, given: torch.Tensor, batch: int, num_classes: int) -> torch.Tensor:
+    """Validate class ids (B,) of the items whose condition is used; ignored items map to class 0."""
+    if cond.dtype not in (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8):
+        raise TypeError(f"`cond` must hold integer class ids for a class-conditioned model, got {cond.dtype}")
+    if tuple(cond.shape) != (batch,):
+        raise ValueError(f"`cond` must be ({batch},) class ids to match `x`, got {tuple(cond.shape)}")
+    used = cond[given]
+    bad = used[(used < 0) | (used >= num_classes)]
+    if bad.numel():
+        raise ValueError(f"class id {int(bad[0])} out of range: valid ids are 0..{num_classes - 1}")
+    return torch.where(given, cond.long(), torch.zeros((), dtype=torch.long, device=cond.device))

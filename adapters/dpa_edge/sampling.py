@@ -1,0 +1,97 @@
+"""Glue between `DanceDecoder` and the core's `LongRangeSampler`: the ``model_fn`` and its null condition.
+
+The sampler stacks the null, source and target conditions along dim 0 and calls ``model_fn(x, t, cond)``
+once per step. The null condition is a marker that the ``model_fn`` turns into EDGE's learned null
+(``keep_mask`` False), never an extra class or feature value:
+
+- class-conditioned models: a long class id per item, `NULL_CLASS` (-1) meaning unconditional;
+- feature-conditioned models: a (L, cond_feature_dim) feature window per item, an all-NaN window meaning
+  unconditional (NaN is never a valid feature, and the model ignores a dropped item's values).
+
+`null_condition(model)` builds the right marker for a model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from dpa_edge.model import DanceDecoder
+from dpa_edge.representation import ROOT_CHANNELS
+from dpa_guidance import SamplingPreset, edge_preset
+
+__all__ = ["NULL_CLASS", "edge_sampling_preset", "keep_mask_from_condition", "make_model_fn", "null_condition"]
+
+NULL_CLASS = -1
+"""The class id that marks an unconditional item in a class-conditioned ``model_fn`` call."""
+
+
+def null_condition(model: DanceDecoder, frames: int | None = None) -> torch.Tensor:
+    """The unconditional marker for `model`: ``tensor(NULL_CLASS)``, or an all-NaN (frames, C) window.
+
+    Args:
+        model: the denoiser.
+        frames: window length of a feature-conditioned model (default its `seq_len`); unused for classes.
+    """
+    if model.is_class_conditional:
+        return torch.tensor(NULL_CLASS)
+    frames = model.config.seq_len if frames is None else frames
+    return torch.full((frames, model.config.cond_feature_dim), float("nan"))
+
+
+def keep_mask_from_condition(cond: torch.Tensor, class_conditional: bool) -> torch.Tensor:
+    """Which items of a stacked condition are conditional: (N,) bool, False where the null marker is.
+
+    Args:
+        cond: (N,) class ids, or (N, L, C) feature windows.
+        class_conditional: whether `cond` holds class ids.
+    """
+    if cond.dim() == 0:
+        raise ValueError("`cond` must be stacked along dim 0 (one entry per item), got a scalar")
+    if class_conditional:
+        return cond != NULL_CLASS
+    missing = torch.isnan(cond).flatten(1)
+    keep = ~missing.all(dim=1)
+    partial = keep & missing.any(dim=1)
+    if partial.any():
+        index = int(partial.nonzero()[0])
+        raise ValueError(
+            f"`cond` item {index} is partly NaN: a feature window must be finite, or all NaN to mark the null"
+        )
+    return keep
+
+
+def make_model_fn(model: DanceDecoder) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]:
+    """Wrap `model` as the core's ``model_fn(x, t, cond) -> x0`` (prediction_type ``"sample"``).
+
+    Null markers in `cond` (see the module docstring) select EDGE's learned null per item, so one call
+    holds the unconditional, source and target segments. The model must be in eval mode.
+    """
+    if not isinstance(model, DanceDecoder):
+        raise TypeError(f"`model` must be a DanceDecoder, got {type(model).__name__}")
+
+    def model_fn(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        if model.training:
+            raise RuntimeError("the model is in training mode (dropout on): call model.eval() before sampling")
+        keep = keep_mask_from_condition(cond, model.is_class_conditional)
+        return model(x.to(model.dtype), t, cond, keep_mask=keep.to(x.device))
+
+    return model_fn
+
+
+def edge_sampling_preset(
+    model: DanceDecoder, segment_length: int | None = None, max_batch_size: int | None = None
+) -> SamplingPreset:
+    """The core's EDGE preset (50 DDIM steps, eta 1, overlap L/2, ``"edge_ramp"``) driving `model`.
+
+    Args:
+        model: the denoiser, in eval mode.
+        segment_length: frames per segment (default the model's `seq_len`).
+        max_batch_size: split each model call into chunks of this many segments.
+    """
+    length = model.config.seq_len if segment_length is None else segment_length
+    if not 1 <= length <= model.config.seq_len:
+        raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
+    model_fn = make_model_fn(model)
+    return edge_preset(model_fn, segment_length=length, root_channels=ROOT_CHANNELS, max_batch_size=max_batch_size)
