@@ -16,6 +16,7 @@ is a square of an affine function of w, so ``J(w) = w^T Q w + 2 q^T w + c`` with
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -180,25 +181,50 @@ class MixingProblem:
         return total
 
     # ------------------------------------------------------------------------------ quadratic form
-    def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal.
+    @functools.cached_property
+    def _grams(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Raw inner products in float64: the energy Gram (B, K, 2, 2) and the overlap Gram (B, K-1, 3, 3).
 
-        The inner products come from one batched contraction per term in the input dtype; only the
-        small K x K system is float64.
+        Energy: of ``[dP, P0 - U]`` scaled so that ``mean(u_k^2) = [w_k, 1] G [w_k, 1]^T``. Overlap: of
+        ``[b_k, -e_k+1, r_k] / m`` with ``R(x0_k)[L-o:] - R(x0_k+1)[:o] = w_k b_k - w_k+1 e_k+1 + r_k``
+        (None without overlap).
+
+        One batched contraction per term in the input dtype; only the small systems are float64.
         """
+        f64 = dict(dtype=torch.float64, device=self.p0.device)
+        n = self.p0[0, 0].numel()
+        e_vecs = torch.stack([self.dp, self.p0 - self.uncond], dim=2).flatten(3)  # (B, K, 2, n)
+        raw_scale = self._eps_scale.to(**f64) ** 2 / n  # u = eps_scale * (P - U)
+        energy = torch.einsum("bkin,bkjn->bkij", e_vecs, e_vecs).to(**f64) * raw_scale[:, None, None, None]
+        if self.overlap == 0 or self.num_segments < 2:
+            return energy, None
+        dx = _bcast(self._x0_scale, self.dp) * self.dp  # x0(P(w)) = X0 + w * dx
+        b, e_head = self._windows(dx)
+        tail0, head0 = self._windows(self.p0 * _bcast(self._x0_scale, self.p0) + self._x0_offset)
+        o_vecs = torch.stack([b, -e_head, tail0 - head0], dim=2).flatten(3)  # (B, K-1, 3, m)
+        overlap = torch.einsum("bkin,bkjn->bkij", o_vecs, o_vecs).to(torch.float64) / o_vecs.shape[-1]
+        return energy, overlap
+
+    def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal."""
         B, K = self.batch_size, self.num_segments
         f64 = dict(dtype=torch.float64, device=self.p0.device)
-        e_scale = self.energy_weight * self.energy_scale.to(**f64) * self._eps_scale.to(**f64) ** 2
-        n = self.p0[0, 0].numel()
-        # energy: u_k = eps_scale * (e0_k + w_k dP_k) with e0 = P0 - U
-        e_vecs = torch.stack([self.dp, self.p0 - self.uncond], dim=2).flatten(3)  # (B, K, 2, n)
-        gram = torch.einsum("bkin,bkjn->bkij", e_vecs, e_vecs).to(**f64) * (e_scale[:, None, None, None] / n)
-        Q = torch.diag_embed(gram[..., 0, 0])
-        q = gram[..., 0, 1].clone()
-        c = gram[..., 1, 1].sum(-1)
-        if self.overlap > 0 and K > 1 and self.lam > 0:
-            Q, q, c = self._add_overlap(Q, q, c)
-        if self.pin_weight is not None and self.pins:
+        energy, overlap = self._grams
+        scale = (self.energy_weight * self.energy_scale.to(**f64))[:, None]
+        Q = torch.diag_embed(scale * energy[..., 0, 0])
+        q = scale * energy[..., 0, 1]
+        c = (scale * energy[..., 1, 1]).sum(-1)
+        if overlap is not None and self.lam > 0:
+            g = self.lam * overlap
+            i = torch.arange(K - 1, device=Q.device)
+            Q[:, i, i] += g[..., 0, 0]
+            Q[:, i + 1, i + 1] += g[..., 1, 1]
+            Q[:, i, i + 1] += g[..., 0, 1]
+            Q[:, i + 1, i] += g[..., 0, 1]
+            q[:, i] += g[..., 0, 2]
+            q[:, i + 1] += g[..., 1, 2]
+            c = c + g[..., 2, 2].sum(-1)
+        if self.pin_weight is not None:
             for k, v in self.pins.items():
                 Q[:, k, k] += self.pin_weight
                 q[:, k] -= self.pin_weight * v
@@ -210,26 +236,24 @@ class MixingProblem:
             c = c + self.prior_weight * ref.pow(2).sum(-1)
         return Q, q, c
 
-    def _add_overlap(self, Q, q, c):
-        """Add ``lam/m * ||r_k + w_k b_k - w_k+1 e_k+1||^2`` over consecutive pairs to (Q, q, c)."""
-        dx = _bcast(self._x0_scale, self.dp) * self.dp  # x0(P) = X0 + w * dx
-        x0_base = self.x0(torch.zeros(self.batch_size, self.num_segments, dtype=self.p0.dtype,
-                                      device=self.p0.device))
-        b, e_head = self._windows(dx)  # tails of k and heads of k+1 of the w-coefficient
-        tail0, head0 = self._windows(x0_base)
-        vecs = torch.stack([b, -e_head, tail0 - head0], dim=2).flatten(3)  # (B, K-1, 3, m)
-        m = vecs.shape[-1]
-        gram = torch.einsum("bkin,bkjn->bkij", vecs, vecs).to(torch.float64) * (self.lam / m)
-        i = torch.arange(self.num_segments - 1, device=Q.device)
-        Q = Q.clone()
-        Q[:, i, i] += gram[..., 0, 0]
-        Q[:, i + 1, i + 1] += gram[..., 1, 1]
-        Q[:, i, i + 1] += gram[..., 0, 1]
-        Q[:, i + 1, i] += gram[..., 0, 1]
-        q = q.clone()
-        q[:, i] += gram[..., 0, 2]
-        q[:, i + 1] += gram[..., 1, 2]
-        return Q, q, c + gram[..., 2, 2].sum(-1)
+    def evaluate(self, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(energy, overlap_cost, objective)`` at w, each (B,) float64, from the cached inner products.
+
+        Equal to :meth:`energy`, :meth:`overlap_cost` and :meth:`objective` without another pass over
+        the predictions (what the sampler records at every step).
+        """
+        w = self._check_w(w).to(dtype=torch.float64, device=self.p0.device)
+        energy_gram, overlap_gram = self._grams
+        one = torch.ones_like(w)
+        v = torch.stack([w, one], dim=-1)  # (B, K, 2)
+        energy = torch.einsum("bki,bkij,bkj->b", v, energy_gram, v)
+        overlap = torch.zeros_like(energy)
+        if overlap_gram is not None:
+            v3 = torch.stack([w[:, :-1], w[:, 1:], one[:, 1:]], dim=-1)  # (B, K-1, 3)
+            overlap = torch.einsum("bki,bkij,bkj->b", v3, overlap_gram, v3)
+        Q, q, c = self.quadratic()
+        objective = torch.einsum("bi,bij,bj->b", w, Q, w) + 2 * (q * w).sum(-1) + c
+        return energy, overlap, objective
 
     # ------------------------------------------------------------------------------------ stitching
     def stitch(self, prediction: torch.Tensor) -> torch.Tensor:

@@ -40,62 +40,68 @@ def box_qp(
         The minimiser (B, n) and ``{"iterations": (B,), "kkt_residual": (B,)}``.
     """
     B, n = q.shape
-    eye = torch.eye(n, dtype=Q.dtype, device=Q.device)
-    diag = Q.diagonal(dim1=-2, dim2=-1)
     fixed = lower >= upper
     x = torch.minimum(torch.maximum(x0, lower), upper)
     # A proximal ridge toward the start makes Q positive definite; flat directions stay where they start.
+    diag = Q.diagonal(dim1=-2, dim2=-1)
     ridge = _RIDGE * diag.abs().amax(-1).clamp_min(torch.finfo(Q.dtype).tiny)
-    Q = Q + ridge[:, None, None] * eye
+    Q = Q + torch.diag_embed(ridge[:, None].expand(B, n))
     q = q - ridge[:, None] * x
     diag = Q.diagonal(dim1=-2, dim2=-1)
     iterations = torch.zeros(B, dtype=torch.long, device=Q.device)
-    steps = _LINE_SEARCH.to(Q.device)
     for _ in range(max_iter or 4 * n + 20):
-        g = (Q @ x.unsqueeze(-1)).squeeze(-1) + q  # half the gradient of the objective
+        g = torch.baddbmm(q.unsqueeze(-1), Q, x.unsqueeze(-1)).squeeze(-1)  # half the gradient
         residual = _kkt_residual(x, g, diag, lower, upper, fixed)
         active = residual > KKT_TOLERANCE
         if not active.any():
             break
         iterations += active
-        direction = _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual, eye)
-        x = torch.where(active[:, None], _arc_search(Q, g, x, direction, lower, upper, steps), x)
-    g = (Q @ x.unsqueeze(-1)).squeeze(-1) + q
-    residual = _kkt_residual(x, g, diag, lower, upper, fixed)
-    if (residual > 1e3 * KKT_TOLERANCE).any():
-        warnings.warn(f"box_qp stopped before the KKT conditions held (residual {residual.max():.2e}).",
-                      RuntimeWarning, stacklevel=2)
+        direction = _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual)
+        x = torch.where(active[:, None], _arc_search(Q, g, x, direction, lower, upper), x)
+    else:
+        g = torch.baddbmm(q.unsqueeze(-1), Q, x.unsqueeze(-1)).squeeze(-1)
+        residual = _kkt_residual(x, g, diag, lower, upper, fixed)
+        if (residual > 1e3 * KKT_TOLERANCE).any():
+            warnings.warn(f"box_qp stopped before the KKT conditions held (residual {residual.max():.2e}).",
+                          RuntimeWarning, stacklevel=2)
     return x, {"iterations": iterations, "kkt_residual": residual}
 
 
 def _kkt_residual(x, g, diag, lower, upper, fixed) -> torch.Tensor:
     """Largest KKT violation per batch element, as a Newton step length ``|g_i| / Q_ii``."""
     violation = torch.where(x <= lower, (-g).clamp_min(0), torch.where(x >= upper, g.clamp_min(0), g.abs()))
-    return torch.where(fixed, torch.zeros_like(g), violation / diag).amax(-1)
+    return torch.where(fixed, 0.0, violation / diag).amax(-1)
 
 
-def _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual, eye) -> torch.Tensor:
+def _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual) -> torch.Tensor:
     """Newton step on the free coordinates, scaled gradient step on the binding ones (eps-binding set)."""
-    eps = torch.minimum(residual, torch.full_like(residual, 1e-3))[:, None] * (upper - lower)
+    eps = residual.clamp_max(1e-3)[:, None] * (upper - lower)
     binding = fixed | ((x <= lower + eps) & (g > 0)) | ((x >= upper - eps) & (g < 0))
     free = ~binding
     both_free = free[:, :, None] & free[:, None, :]
-    system = torch.where(both_free, Q, torch.zeros_like(Q)) + torch.diag_embed(torch.where(binding, diag, 0))
-    rhs = torch.where(fixed, torch.zeros_like(g), -g)
-    return torch.linalg.solve(system, rhs)
+    system = torch.where(both_free, Q, 0.0) + torch.diag_embed(torch.where(binding, diag, 0.0))
+    chol, _ = torch.linalg.cholesky_ex(system)  # SPD: a principal block of Q plus a positive diagonal
+    rhs = torch.where(fixed, 0.0, -g).unsqueeze(-1)
+    return torch.cholesky_solve(rhs, chol).squeeze(-1)
 
 
-def _arc_search(Q, g, x, direction, lower, upper, steps) -> torch.Tensor:
-    """Armijo backtracking along the projection arc ``clip(x + alpha d)``, all step sizes at once."""
-    trial = x[:, None, :] + steps[None, :, None] * direction[:, None, :]
-    trial = torch.minimum(torch.maximum(trial, lower[:, None]), upper[:, None])  # (B, S, n)
-    delta = trial - x[:, None, :]
-    linear = -2 * (delta * g[:, None, :]).sum(-1)  # predicted decrease
-    decrease = linear - ((delta @ Q) * delta).sum(-1)  # f(x) - f(trial), exact for a quadratic
-    accept = (decrease >= ARMIJO_FRACTION * linear) & (linear > 0)
-    first = torch.where(accept.any(-1), accept.int().argmax(-1), torch.full_like(accept[:, 0], -1, dtype=torch.long))
-    chosen = trial[torch.arange(x.shape[0]), first.clamp_min(0)]
-    return torch.where((first >= 0)[:, None], chosen, x)
+def _arc_search(Q, g, x, direction, lower, upper) -> torch.Tensor:
+    """Armijo backtracking along the projection arc ``clip(x + alpha d)``: the full step first, then halvings."""
+    def armijo(alpha):
+        trial = torch.minimum(torch.maximum(x.unsqueeze(-2) + alpha * direction.unsqueeze(-2), lower.unsqueeze(-2)),
+                              upper.unsqueeze(-2))  # (B, S, n)
+        delta = trial - x.unsqueeze(-2)
+        linear = -2 * (delta * g.unsqueeze(-2)).sum(-1)  # predicted decrease
+        decrease = linear - (torch.matmul(delta, Q) * delta).sum(-1)  # exact decrease of a quadratic
+        return trial, (decrease >= ARMIJO_FRACTION * linear) & (linear > 0)
+
+    trial, accept = armijo(torch.ones(1, 1, dtype=x.dtype, device=x.device))
+    if accept.all():
+        return trial[:, 0]
+    trials, accepts = armijo(_LINE_SEARCH.to(x.device)[:, None])
+    first = accepts.int().argmax(-1)
+    chosen = trials[torch.arange(x.shape[0], device=x.device), first]
+    return torch.where(accepts.any(-1)[:, None], chosen, x)
 
 
 def initial_weights(problem: MixingProblem, init: torch.Tensor | None = None, bounds=(0.0, 1.0)) -> torch.Tensor:

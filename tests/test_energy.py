@@ -172,3 +172,16 @@ def test_bad_inputs_are_refused():
         MixingProblem(x, U, A, Bt, 1.5)
     with pytest.raises(ValueError, match="pin index"):
         MixingProblem(x, U, A, Bt, 0.5, pins={7: 0.0})
+
+
+@pytest.mark.parametrize("ptype", CONVENTIONS)
+@pytest.mark.parametrize("overlap", [0, 3])
+def test_evaluate_equals_direct_terms(ptype, overlap):
+    x, U, A, Bt = make_problem_tensors(B=3, K=5, seed=8)
+    p = MixingProblem(x, U, A, Bt, 0.6, prediction_type=ptype, overlap=overlap, lam=0.7, energy_scale=0.3,
+                      root_channels=(2,), pin_weight=1.5, prior_weight=0.2)
+    w = torch.rand(3, 5, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    energy, overlap_cost, objective = p.evaluate(w)
+    torch.testing.assert_close(energy, p.energy(w))
+    torch.testing.assert_close(overlap_cost, p.overlap_cost(w))
+    torch.testing.assert_close(objective, p.objective(w))
