@@ -6,22 +6,61 @@ control energy plus boundary costs of :class:`~dpa_guidance.energy.MixingProblem
 the same energy, overlap cost and objective, so both are compared on one footing.
 
 Both are diffusers guiders (``BaseGuidance`` subclasses): their configuration lives in ``self.config``
-and round-trips through ``save_pretrained`` / ``from_pretrained``.
+and round-trips through ``save_pretrained`` / ``from_pretrained``. They run in two ways:
+
+- inside :class:`~dpa_guidance.sampling.LongRangeSampler` (the one-call path), or
+- in a user's own loop, driven the way diffusers' modular pipelines drive guiders. A guider never
+  gets the latents, the scheduler or the segment layout from diffusers, so this package adds an
+  explicit extension (the three ``set_*`` calls)::
+
+      guider.set_scheduler(scheduler, prediction_type="epsilon", eta=0.0)   # once
+      guider.set_layout(num_segments=K, segment_length=L, overlap=o)        # once
+      scheduler.set_timesteps(N)
+      for i, t in enumerate(scheduler.timesteps):
+          guider.set_state(i, len(scheduler.timesteps), t, latents=x)       # x: (B, K, L, *F)
+          batches = guider.prepare_inputs({"class_labels": (source, target, null)})
+          for batch in batches:                                             # source, target, uncond
+              guider.prepare_models(model)
+              batch.noise_pred = model_fn(x, t, batch.class_labels)         # (B, K, L, *F)
+              guider.cleanup_models(model)
+          pred = guider(batches).pred                                       # stitched mixed prediction
+          x = guider.stitch(scheduler.step(pred, t, x).prev_sample)         # hard state constraint
+
+  ``guider.history`` then holds the weights, energy, overlap cost and objective of every step
+  (``guider.records()`` stacks them). A stochastic step takes the same stitched noise for every
+  segment where the scheduler accepts it (``variance_noise=guider.stitch(noise)``); the state
+  constraint alone keeps the overlaps otherwise (DDPM).
+
+diffusers (0.42) logs "Guiders are currently an experimental feature" on every guider construction,
+including ``from_pretrained`` and ``new()``; sweeps build many guiders, so the warning is silenced
+around our own ``BaseGuidance.__init__`` call only (:func:`_quiet_experimental_warning`). The guider API
+this module relies on is checked at import (:func:`check_guider_api`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from importlib.metadata import version
+from typing import TYPE_CHECKING
 
 import torch
 from diffusers.configuration_utils import register_to_config
-from diffusers.guiders.guider_utils import BaseGuidance
+from diffusers.guiders.guider_utils import BaseGuidance, GuiderOutput
 
-from .conversions import NoiseLevel
-from .energy import DEFAULT_PINS, ENERGY_WEIGHTINGS, ROOT_ALIGNMENTS, MixingProblem, step_energy_scale
+from .conversions import NoiseLevel, StepLevels, resolve_prediction_type, scheduler_levels
+from .energy import (
+    DEFAULT_PINS,
+    ENERGY_WEIGHTINGS,
+    ROOT_ALIGNMENTS,
+    MixingProblem,
+    step_energy_scale,
+    stitch_overlaps,
+)
 from .schedules import (
     Schedule,
     check_guidance_scale,
@@ -32,15 +71,43 @@ from .schedules import (
 )
 from .solvers import initial_weights, solve_adam, solve_exact
 
+if TYPE_CHECKING:
+    from diffusers.modular_pipelines.modular_pipeline import BlockState
+
 SOLVERS = ("exact", "adam")
 INITS = ("ramp", "constant", "uniform")
 DEFAULT_ENERGY_WEIGHTING = "ddim"
 CUSTOM_SCHEDULE_PREFIX = "custom:"
+TESTED_DIFFUSERS = "diffusers>=0.42,<0.43"
+GUIDER_METHODS = ("set_state", "get_state", "prepare_models", "cleanup_models", "_prepare_batch",
+                  "_prepare_batch_from_block_state", "__call__", "new", "from_pretrained", "save_pretrained")
+SET_STATE_ARGUMENTS = ("step", "num_inference_steps", "timestep")
+
+
+def check_guider_api(base: type = BaseGuidance) -> None:
+    """Raise ImportError if diffusers' ``BaseGuidance`` lacks what these guiders rely on (tested: 0.42)."""
+    problems = [f"`{name}` is missing" for name in GUIDER_METHODS if not callable(getattr(base, name, None))]
+    if not isinstance(getattr(base, "_identifier_key", None), str):
+        problems.append("`_identifier_key` is missing")
+    if callable(getattr(base, "set_state", None)):
+        arguments = tuple(inspect.signature(base.set_state).parameters)[1:4]
+        if arguments != SET_STATE_ARGUMENTS:
+            problems.append(f"`set_state` takes {arguments}, expected {SET_STATE_ARGUMENTS}")
+    if problems:
+        raise ImportError(f"diffusers {version('diffusers')} has a different guider API than dpa-guidance was "
+                          f"tested with ({TESTED_DIFFUSERS}): {'; '.join(problems)}.")
+
+
+check_guider_api()
 
 
 @contextlib.contextmanager
 def _quiet_experimental_warning():
-    """Silence diffusers' "guiders are experimental" warning, logged on every guider construction."""
+    """Silence diffusers' "guiders are experimental" warning, logged on every guider construction.
+
+    The warning says the guider API may change; :func:`check_guider_api` turns such a change into an
+    ImportError instead, so the per-construction log line adds nothing here.
+    """
     logger = logging.getLogger("diffusers.guiders.guider_utils")
     level = logger.level
     logger.setLevel(logging.ERROR)
@@ -48,6 +115,62 @@ def _quiet_experimental_warning():
         yield
     finally:
         logger.setLevel(level)
+
+
+@dataclass(frozen=True)
+class SegmentLayout:
+    """How a long sequence is cut: K segments of L frames, consecutive ones sharing ``overlap`` frames."""
+
+    num_segments: int
+    segment_length: int
+    overlap: int = 0
+    root_channels: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.num_segments < 2:
+            raise ValueError(f"`num_segments` must be >= 2 (source and target), got {self.num_segments}.")
+        if not 0 <= self.overlap < self.segment_length:
+            raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment_length={self.segment_length}, "
+                             f"got {self.overlap}.")
+
+
+@dataclass
+class StepRecord:
+    """What one step's mix chose and cost; :class:`LongRangeSampler` and the guider record the same."""
+
+    weights: torch.Tensor  # (B, K)
+    energy: torch.Tensor  # (B,) float64 raw control energy (c_t = 1)
+    overlap_cost: torch.Tensor  # (B,) float64
+    objective: torch.Tensor  # (B,) float64 J with the step's c_t
+    energy_scale: torch.Tensor  # (B,) c_t
+    guidance_scale: float
+    timestep: torch.Tensor
+    diagnostics: dict = field(default_factory=dict)
+
+
+def stack_records(records: Sequence[StepRecord]) -> dict:
+    """Per-step records stacked over the steps, keyed like :class:`~dpa_guidance.sampling.SampleResult`."""
+    if not records:
+        raise ValueError("no steps recorded yet: run at least one guided step.")
+    return {
+        "weights": torch.stack([r.weights for r in records]),
+        "energy": torch.stack([r.energy for r in records]),
+        "overlap_cost": torch.stack([r.overlap_cost for r in records]),
+        "objective": torch.stack([r.objective for r in records]),
+        "energy_scale": torch.stack([r.energy_scale for r in records]),
+        "guidance_scale": torch.tensor([r.guidance_scale for r in records], dtype=torch.float64),
+        "timesteps": torch.stack([torch.as_tensor(r.timestep).detach().cpu() for r in records]),
+        "diagnostics": [r.diagnostics for r in records],
+    }
+
+
+def fill_unused(source: torch.Tensor, target: torch.Tensor, need_source: torch.Tensor,
+                need_target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Copy the other prediction where one is not needed (weight 1: no source term; weight 0: no target)."""
+    source, target = source.clone(), target.clone()
+    source[:, ~need_source] = target[:, ~need_source]
+    target[:, ~need_target] = source[:, ~need_target]
+    return source, target
 
 
 class TransitionGuidance(BaseGuidance):
@@ -65,6 +188,14 @@ class TransitionGuidance(BaseGuidance):
         _check_nonnegative(lam=lam, energy_weight=energy_weight)
         _check_choice("energy_weighting", energy_weighting, ENERGY_WEIGHTINGS)
         _check_choice("root_alignment", root_alignment, ROOT_ALIGNMENTS)
+        # Run-time state of a user-driven loop (not config): see set_scheduler / set_layout / set_state.
+        self._scheduler = None
+        self._prediction_type: str | None = None
+        self._eta = 0.0
+        self._layout: SegmentLayout | None = None
+        self._latents: torch.Tensor | None = None
+        self._generator: torch.Generator | None = None
+        self.history: list[StepRecord] = []
 
     # -------------------------------------------------------------------- per-step building blocks
     def guidance_scale_at(self, step: int, num_steps: int) -> float:
@@ -72,8 +203,13 @@ class TransitionGuidance(BaseGuidance):
         return guidance_scale_at(self.config.guidance_scale, step, num_steps)
 
     def energy_scale(self, level: NoiseLevel, level_next: NoiseLevel, noise_std=0.0) -> torch.Tensor:
-        """The step's ``c_t`` for the configured ``energy_weighting``."""
-        return step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
+        """The step's ``c_t`` for the configured ``energy_weighting``.
+
+        At ``alpha = 0`` (flow matching's first step, sigma = 1) the eps-space control is identically 0,
+        so its weight is immaterial: it is set to 0 there instead of the weighting's infinite value.
+        """
+        scale = step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
+        return torch.where(level.alpha > 0, scale, torch.zeros_like(scale))
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
                       guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0) -> MixingProblem:
@@ -97,11 +233,141 @@ class TransitionGuidance(BaseGuidance):
         """Return ``(w (B, K), diagnostics dict)`` for this step."""
         raise NotImplementedError
 
+    def mix(self, x_t: torch.Tensor, uncond: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *,
+            levels: StepLevels, prediction_type: str, overlap: int, root_channels: Sequence[int] = (),
+            step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
+            generator: torch.Generator | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+        """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
+
+        Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
+        anything. Returns the stitched native prediction, the step's problem and its record.
+        """
+        need_source, need_target = (m.to(x_t.device) for m in self.required_predictions(x_t.shape[1]))
+        source, target = fill_unused(source, target, need_source, need_target)
+        s = self.guidance_scale_at(step, num_steps)
+        c_t = self.energy_scale(levels.level, levels.level_next, levels.noise_std).expand(x_t.shape[0])
+        problem = self.build_problem(
+            x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
+            root_channels=root_channels, guidance_scale=s, alpha_bar=levels.alpha_bar, sigma=levels.sigma,
+            energy_scale=c_t,
+        )
+        w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
+                                             generator=generator)
+        prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:]
+        energy, overlap_cost, objective = problem.evaluate(w)
+        # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
+        record = StepRecord(w, energy.clamp_min(0), overlap_cost.clamp_min(0), objective, c_t, s, timestep,
+                            diagnostics)
+        return prediction, problem, record
+
     def required_predictions(self, num_segments: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(K,) bool masks of the segments that need the source and the target call."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------------------ diffusers API
+    def set_scheduler(self, scheduler, prediction_type: str | None = None, eta: float = 0.0) -> None:
+        """Extension: the scheduler the loop steps with, the model's prediction type and DDIM's ``eta``.
+
+        ``prediction_type`` defaults to the scheduler's (a mismatch is refused); ``eta`` enters ``c_t``.
+        The loop must step all segments in one ``scheduler.step`` call per denoising step (stateful
+        schedulers such as DPM-Solver multistep keep one history for the whole latent).
+        """
+        self._prediction_type = resolve_prediction_type(scheduler, prediction_type)
+        if not float(eta) >= 0:
+            raise ValueError(f"`eta` must be >= 0, got {eta}.")
+        self._scheduler, self._eta = scheduler, float(eta)
+
+    def set_layout(self, num_segments: int, segment_length: int, overlap: int = 0,
+                   root_channels: Sequence[int] = ()) -> None:
+        """Extension: the segment layout of the latents (K segments of L frames sharing ``overlap``)."""
+        self._layout = SegmentLayout(int(num_segments), int(segment_length), int(overlap),
+                                     tuple(int(c) for c in root_channels))
+
+    def set_state(self, step: int, num_inference_steps: int, timestep: torch.Tensor,
+                  latents: torch.Tensor | None = None, generator: torch.Generator | None = None) -> None:
+        """Set the per-step state of diffusers plus the extension's ``latents`` x_t (B, K, L, *F).
+
+        ``generator`` draws ``init="uniform"`` weights; step 0 starts a new run (:meth:`reset`).
+        """
+        super().set_state(step, num_inference_steps, timestep)
+        if step == 0:
+            self.reset()
+        self._latents, self._generator = latents, generator
+
+    def reset(self) -> None:
+        """Forget the recorded steps (and the previous weights of ``warm_start``)."""
+        self.history = []
+
+    def get_state(self) -> dict:
+        """The state of diffusers plus the extension's (shown in ``repr``)."""
+        return {**super().get_state(), "prediction_type": self._prediction_type, "layout": self._layout,
+                "recorded_steps": len(self.history)}
+
+    def prepare_inputs(self, data: dict) -> list[BlockState]:
+        """One ``BlockState`` per prediction (source, target, unconditional), as diffusers' CFG does.
+
+        Tuple values must be ``(source, target, uncond)`` triples; tensors are shared by all three.
+        """
+        _check_triples(data, "data")
+        return [self._prepare_batch(data, i, name) for i, name in enumerate(self._input_predictions)]
+
+    def prepare_inputs_from_block_state(self, data: BlockState, input_fields: dict) -> list[BlockState]:
+        """As :meth:`prepare_inputs`, reading ``input_fields`` (names or name triples) from a BlockState."""
+        _check_triples(input_fields, "input_fields")
+        return [self._prepare_batch_from_block_state(input_fields, data, i, name)
+                for i, name in enumerate(self._input_predictions)]
+
+    def forward(self, pred_cond_source: torch.Tensor, pred_cond_target: torch.Tensor,
+                pred_uncond: torch.Tensor) -> GuiderOutput:
+        """Mix the three predictions (B, K, L, *F) of the current step; records the step in ``history``.
+
+        Returns ``GuiderOutput(pred=stitched mixed prediction, pred_cond=None, pred_uncond=pred_uncond)``.
+        """
+        x_t, layout = self._run_state()
+        for name, pred in (("pred_cond_source", pred_cond_source), ("pred_cond_target", pred_cond_target),
+                           ("pred_uncond", pred_uncond)):
+            if pred.shape != x_t.shape:
+                raise ValueError(f"`{name}` must be shaped like the latents {tuple(x_t.shape)}, "
+                                 f"got {tuple(pred.shape)}.")
+        prediction, _, record = self.mix(
+            x_t, pred_uncond, pred_cond_source, pred_cond_target,
+            levels=scheduler_levels(self._scheduler, self._step, self._eta), prediction_type=self._prediction_type,
+            overlap=layout.overlap, root_channels=layout.root_channels, step=self._step,
+            num_steps=self._num_inference_steps, timestep=self._timestep,
+            previous=self.history[-1].weights if self.history else None, generator=self._generator,
+        )
+        self.history.append(record)
+        return GuiderOutput(pred=prediction, pred_cond=None, pred_uncond=pred_uncond)
+
+    def stitch(self, x: torch.Tensor) -> torch.Tensor:
+        """The hard continuity constraint ``x_k+1[:o] <- x_k[L-o:]`` of the layout (states, noise)."""
+        if self._layout is None:
+            raise ValueError("call `set_layout(num_segments, segment_length, overlap)` first.")
+        return stitch_overlaps(x, self._layout.overlap)
+
+    def records(self) -> dict:
+        """The recorded steps stacked: weights (steps, B, K), energy, overlap_cost, objective (steps, B), ..."""
+        return stack_records(self.history)
+
+    def _run_state(self) -> tuple[torch.Tensor, SegmentLayout]:
+        """The latents and layout of the current step, checked against each other and the scheduler."""
+        if self._scheduler is None:
+            raise ValueError("call `set_scheduler(scheduler, prediction_type=..., eta=...)` before guiding.")
+        if self._layout is None:
+            raise ValueError("call `set_layout(num_segments, segment_length, overlap)` before guiding.")
+        if self._latents is None or self._step is None:
+            raise ValueError("call `set_state(step, num_inference_steps, timestep, latents=x_t)` every step.")
+        x_t, layout = self._latents, self._layout
+        if x_t.dim() < 3 or tuple(x_t.shape[1:3]) != (layout.num_segments, layout.segment_length):
+            raise ValueError(f"`latents` must be (batch, {layout.num_segments} segments, {layout.segment_length} "
+                             f"frames, *features), got {tuple(x_t.shape)}.")
+        timesteps = self._scheduler.timesteps
+        if len(timesteps) != self._num_inference_steps or float(self._timestep) != float(timesteps[self._step]):
+            raise ValueError(f"`set_state(step={self._step}, num_inference_steps={self._num_inference_steps}, "
+                             f"timestep={self._timestep})` does not match the scheduler's timesteps; call "
+                             "`scheduler.set_timesteps(num_inference_steps)` and pass `scheduler.timesteps[step]`.")
+        return x_t, layout
+
     @property
     def is_conditional(self) -> bool:
         """Always conditional: the mix needs the source, target and unconditional predictions."""
@@ -216,7 +482,7 @@ class ControlEnergyGuidance(TransitionGuidance):
             init = previous.to(**like)
         else:
             init = self.init_weights(problem.batch_size, problem.num_segments, generator, **like)
-        if not (self.config.enabled and self.in_interval(step, num_steps)):
+        if not (self._enabled and self.in_interval(step, num_steps)):  # _enabled: diffusers' enable()/disable()
             return initial_weights(problem, init, tuple(self.config.bounds)), {"optimised": False}
         bounds = tuple(self.config.bounds)
         if self.config.solver == "exact":
@@ -286,6 +552,14 @@ class ScheduleGuidance(TransitionGuidance):
 
 def _pins(num_segments: int) -> dict[int, float]:
     return {k % num_segments: v for k, v in DEFAULT_PINS.items()}
+
+
+def _check_triples(fields: dict, name: str) -> None:
+    """Refuse tuple entries that are not (source, target, uncond) triples (diffusers' CFG passes pairs)."""
+    for key, value in fields.items():
+        if isinstance(value, tuple) and len(value) != 3:
+            raise ValueError(f"`{name}[{key!r}]` must be a (source, target, uncond) triple for a three-prediction "
+                             f"guider, got a tuple of {len(value)}.")
 
 
 def _check_choice(name: str, value, choices) -> None:

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import torch
 from tqdm.auto import trange
 
-from .conversions import PREDICTION_TYPES, NoiseLevel, check_prediction_type, to_x0
+from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
 from .energy import stitch_overlaps
-from .guidance import ControlEnergyGuidance, TransitionGuidance
+from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -85,9 +85,11 @@ class LongRangeSampler:
 
     Args:
         model_fn: the denoiser (see the module docstring).
-        scheduler: a diffusers scheduler (DDIM, DDPM, DPM-Solver multistep, flow-matching Euler).
+        scheduler: one of ``conversions.SUPPORTED_SCHEDULERS`` (DDIM, DDPM, DPM-Solver multistep,
+            flow-matching Euler); others are refused with the supported list.
         prediction_type: the model's output; default the scheduler's ``config.prediction_type``
-            (``"flow"`` for flow-matching schedulers); a mismatch with the scheduler is refused.
+            (``"flow"`` for flow-matching schedulers and DPM-Solver's ``"flow_prediction"``); a
+            mismatch with the scheduler is refused.
         segment_length: frames per segment ``L``.
         overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L`` (EDGE: L/2).
         root_channels: feature channels of the root translation (for root alignment).
@@ -111,7 +113,7 @@ class LongRangeSampler:
             raise TypeError("`model_fn` must be callable as model_fn(x, t, cond).")
         self.model_fn = model_fn
         self.scheduler = scheduler
-        self.prediction_type = _resolve_prediction_type(scheduler, prediction_type)
+        self.prediction_type = resolve_prediction_type(scheduler, prediction_type)
         if int(segment_length) < 1:
             raise ValueError(f"`segment_length` must be >= 1, got {segment_length}.")
         if not 0 <= int(overlap) < int(segment_length):
@@ -186,45 +188,25 @@ class LongRangeSampler:
         self.scheduler.set_timesteps(N, device=x.device)
         timesteps = self.scheduler.timesteps
         step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
-        records: dict[str, list] = {k: [] for k in ("w", "E", "C", "J", "c", "s", "diag")}
-        previous = None
+        records = []
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
-            level, level_next, noise_std, alpha_bar, sigma = self._levels(i, eta)
+            levels = scheduler_levels(self.scheduler, i, eta)
             U, A, T = self._predict(x, t, conds, need_source, need_target, i)
-            s = guidance.guidance_scale_at(i, len(timesteps))
-            c_t = guidance.energy_scale(level, level_next, noise_std).expand(B)
-            problem = guidance.build_problem(
-                x, U, A, T, prediction_type=self.prediction_type, overlap=self.overlap,
-                root_channels=self.root_channels, guidance_scale=s, alpha_bar=alpha_bar, sigma=sigma,
-                energy_scale=c_t,
+            prediction, problem, record = guidance.mix(
+                x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
+                root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
+                previous=records[-1].weights if records else None, generator=generator,
             )
-            w, diag = guidance.choose_weights(problem, step=i, num_steps=len(timesteps), previous=previous,
-                                              generator=generator)
-            previous = w
-            prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:]
             if noise_in_step:
                 step_kwargs["variance_noise"] = stitch_overlaps(_randn(shape, generator, x), self.overlap)
             x = self.scheduler.step(prediction, t, x, **step_kwargs).prev_sample
             x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
-            for key, value in (("w", w), ("E", problem.energy(w)), ("C", problem.overlap_cost(w)),
-                               ("J", problem.objective(w)), ("c", c_t), ("s", s), ("diag", diag)):
-                records[key].append(value)
+            records.append(record)
             if callback is not None:
-                denoised = to_x0(prediction, problem.x_t, self.prediction_type, level)
-                callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": w})
-        return SampleResult(
-            segments=x,
-            sequence=assemble_segments(x, self.overlap),
-            weights=torch.stack(records["w"]),
-            energy=torch.stack(records["E"]),
-            overlap_cost=torch.stack(records["C"]),
-            objective=torch.stack(records["J"]),
-            energy_scale=torch.stack(records["c"]),
-            guidance_scale=torch.tensor(records["s"], dtype=torch.float64),
-            timesteps=timesteps.detach().cpu().clone(),
-            diagnostics=records["diag"],
-        )
+                denoised = to_x0(prediction, problem.x_t, self.prediction_type, levels.level)
+                callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights})
+        return SampleResult(segments=x, sequence=assemble_segments(x, self.overlap), **stack_records(records))
 
     # ---------------------------------------------------------------------------------- internals
     def _initial_state(self, shape, latents, generator, device, dtype) -> torch.Tensor:
@@ -237,7 +219,7 @@ class LongRangeSampler:
             x = latents.to(device) if device is not None else latents
         else:
             like = torch.empty(0, device=device, dtype=dtype)
-            x = _randn(shape, generator, like) * self.scheduler.init_noise_sigma
+            x = _randn(shape, generator, like) * getattr(self.scheduler, "init_noise_sigma", 1.0)  # flow: none, 1
         return stitch_overlaps(x, self.overlap)
 
     def _step_kwargs(self, eta: float, generator) -> tuple[dict, bool]:
@@ -248,33 +230,10 @@ class LongRangeSampler:
             kwargs["eta"] = float(eta)
         if "use_clipped_model_output" in params:
             kwargs["use_clipped_model_output"] = self.use_clipped_model_output
-        stochastic = eta > 0 if "eta" in params else _is_stochastic(self.scheduler)
-        noise_in_step = "variance_noise" in params and stochastic
+        noise_in_step = "variance_noise" in params and is_stochastic(self.scheduler, eta)
         if not noise_in_step and "generator" in params:
             kwargs["generator"] = generator  # the state constraint alone keeps the overlaps
         return kwargs, noise_in_step
-
-    def _levels(self, i: int, eta: float):
-        """Noise levels of step i and of the next step, the step's noise std, and alpha_bar / sigma."""
-        sched = self.scheduler
-        if self.prediction_type == "flow":
-            sigmas = sched.sigmas.detach().cpu().to(torch.float64)
-            sigma, sigma_next = sigmas[i], sigmas[i + 1]
-            return (NoiseLevel.from_flow_sigma(sigma), NoiseLevel.from_flow_sigma(sigma_next),
-                    torch.tensor(0.0, dtype=torch.float64), None, sigma)
-        abar_table = sched.alphas_cumprod.detach().cpu().to(torch.float64)
-        timesteps = sched.timesteps
-        abar = abar_table[int(timesteps[i])]
-        if i + 1 < len(timesteps):
-            abar_next = abar_table[int(timesteps[i + 1])]
-        else:
-            abar_next = torch.as_tensor(getattr(sched, "final_alpha_cumprod", 1.0), dtype=torch.float64).cpu()
-        if "eta" in inspect.signature(sched.step).parameters:
-            std_eta = float(eta)
-        else:
-            std_eta = 1.0 if _is_stochastic(sched) else 0.0
-        noise_std = std_eta * ((1 - abar_next) / (1 - abar) * (1 - abar / abar_next)).clamp_min(0).sqrt()
-        return NoiseLevel.from_alpha_bar(abar), NoiseLevel.from_alpha_bar(abar_next), noise_std, abar, None
 
     def _predict(self, x, t, conds, need_source, need_target, step):
         """One model call (chunked by ``max_batch_size``) -> U, A, B predictions, each (B, K, L, *F)."""
@@ -287,11 +246,9 @@ class LongRangeSampler:
         out = self._call_model(torch.cat(xs), t, torch.cat(cs), step)
         U, src, tgt = torch.split(out, [len(v) for v in xs])
         U = U.reshape(x.shape)
-        A, T = torch.empty_like(U), torch.empty_like(U)
+        A, T = torch.zeros_like(U), torch.zeros_like(U)  # unneeded entries: filled by guidance.mix
         A[:, need_source] = src.reshape((B, -1) + x.shape[2:])
         T[:, need_target] = tgt.reshape((B, -1) + x.shape[2:])
-        A[:, ~need_source] = T[:, ~need_source]  # weight 1 there: the source term vanishes
-        T[:, ~need_target] = A[:, ~need_target]  # weight 0 there: the target term vanishes
         return U, A, T
 
     def _call_model(self, x, t, cond, step) -> torch.Tensor:
@@ -306,29 +263,6 @@ class LongRangeSampler:
         if not torch.isfinite(out).all():
             raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
         return out.to(x.dtype)
-
-
-def _resolve_prediction_type(scheduler, prediction_type: str | None) -> str:
-    """The model's prediction type, checked against what the scheduler expects."""
-    config = getattr(scheduler, "config", {})
-    is_flow = "FlowMatch" in type(scheduler).__name__
-    expected = "flow" if is_flow else config.get("prediction_type", None)
-    if prediction_type is None:
-        if expected is None:
-            raise ValueError("`prediction_type` is required: the scheduler does not declare one.")
-        return check_prediction_type(expected)
-    check_prediction_type(prediction_type)
-    if expected is not None and prediction_type != expected:
-        raise ValueError(f"`prediction_type={prediction_type!r}` disagrees with the scheduler's "
-                         f"{expected!r}; configure the scheduler with the model's prediction type "
-                         f"(one of {PREDICTION_TYPES}).")
-    return prediction_type
-
-
-def _is_stochastic(scheduler) -> bool:
-    """Whether a scheduler without an ``eta`` argument injects noise at each step."""
-    algorithm = str(getattr(scheduler, "config", {}).get("algorithm_type", ""))
-    return "DDPM" in type(scheduler).__name__ or algorithm.startswith("sde")
 
 
 def _feature_shape(feature_dim) -> tuple[int, ...]:
