@@ -43,11 +43,13 @@ def step_energy_scale(
     if weighting == "none":
         return torch.ones_like(level.alpha)
     std = torch.as_tensor(noise_std, dtype=level.alpha.dtype)
-    mean_coef = (level_next.sigma**2 - std**2).clamp_min(0).sqrt() - level_next.alpha * level.sigma / level.alpha
-    ddim = mean_coef**2
-    if weighting == "ddim":
-        return ddim
-    return torch.where(std > 0, ddim / (2 * std.clamp_min(1e-30) ** 2), ddim)
+    signal = level.alpha.clamp_min(torch.finfo(level.alpha.dtype).tiny)
+    mean_coef = (level_next.sigma**2 - std**2).clamp_min(0).sqrt() - level_next.alpha * level.sigma / signal
+    scale = mean_coef**2
+    if weighting == "kl":
+        scale = torch.where(std > 0, scale / (2 * std.clamp_min(1e-30) ** 2), scale)
+    # At alpha = 0 (flow matching's first step) the eps-space control is identically 0: weight it 0, not inf.
+    return torch.where(level.alpha > 0, scale, torch.zeros_like(scale))
 
 
 def ramp_weights(num_segments: int, batch_size: int = 1, **like) -> torch.Tensor:

@@ -203,13 +203,8 @@ class TransitionGuidance(BaseGuidance):
         return guidance_scale_at(self.config.guidance_scale, step, num_steps)
 
     def energy_scale(self, level: NoiseLevel, level_next: NoiseLevel, noise_std=0.0) -> torch.Tensor:
-        """The step's ``c_t`` for the configured ``energy_weighting``.
-
-        At ``alpha = 0`` (flow matching's first step, sigma = 1) the eps-space control is identically 0,
-        so its weight is immaterial: it is set to 0 there instead of the weighting's infinite value.
-        """
-        scale = step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
-        return torch.where(level.alpha > 0, scale, torch.zeros_like(scale))
+        """The step's ``c_t`` for the configured ``energy_weighting``."""
+        return step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
                       guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0) -> MixingProblem:

@@ -195,7 +195,7 @@ def test_flow_first_step_at_sigma_one_has_a_finite_energy_weight(weighting):
     levels = scheduler_levels(sched, 0)
     assert levels.level.alpha.item() == 0.0  # x_t is pure noise: the eps-space control vanishes
     c_t = ControlEnergyGuidance(energy_weighting=weighting).energy_scale(levels.level, levels.level_next)
-    assert c_t.item() == 0.0
+    assert c_t.item() == (1.0 if weighting == "none" else 0.0)  # "none" is c_t = 1 by definition
 
 
 def plain_loop(name, seed, overlap):
