@@ -42,12 +42,28 @@ class TinyDenoiser(nn.Module):
         return torch.tanh(self.out(self.body(h)))
 
 
-def time_sampling(sampler, guidance, steps, batch, segments, seed=0) -> float:
+class TimedModel:
+    """Wraps the denoiser and accumulates the wall time spent inside it."""
+
+    def __init__(self, model):
+        self.model, self.seconds = model, 0.0
+
+    def __call__(self, x, t, cond):
+        start = time.perf_counter()
+        out = self.model(x, t, cond)
+        self.seconds += time.perf_counter() - start
+        return out
+
+
+def time_sampling(sampler, guidance, steps, batch, segments, seed=0) -> tuple[float, float]:
+    """Wall time of one ``sample()`` call and the part of it spent outside the model."""
+    sampler.model_fn.seconds = 0.0
     start = time.perf_counter()
     sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), num_segments=segments, batch_size=batch,
                    feature_dim=139, guidance=guidance, num_inference_steps=steps,
                    generator=torch.Generator().manual_seed(seed), progress=False)
-    return time.perf_counter() - start
+    total = time.perf_counter() - start
+    return total, total - sampler.model_fn.seconds
 
 
 def bench_sampling(repeats: int) -> None:
@@ -55,7 +71,7 @@ def bench_sampling(repeats: int) -> None:
     model = TinyDenoiser().eval()
     params = sum(p.numel() for p in model.parameters())
     scheduler = DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type="sample")
-    sampler = LongRangeSampler(model, scheduler, segment_length=60, overlap=30, root_channels=(4, 5, 6))
+    sampler = LongRangeSampler(TimedModel(model), scheduler, segment_length=60, overlap=30, root_channels=(4, 5, 6))
     methods = {
         "sine (fixed)": ScheduleGuidance("sine"),
         "exact": ControlEnergyGuidance(solver="exact"),
@@ -63,26 +79,34 @@ def bench_sampling(repeats: int) -> None:
     }
     time_sampling(sampler, methods["exact"], 2, 4, 6)  # warm-up
     times = {name: [] for name in methods}
+    outside = {name: [] for name in methods}
     for r in range(repeats):
         for name, guidance in methods.items():
-            times[name].append(time_sampling(sampler, guidance, 20, 4, 6, seed=r))
+            total, rest = time_sampling(sampler, guidance, 20, 4, 6, seed=r)
+            times[name].append(total)
+            outside[name].append(rest)
     base = statistics.median(times["sine (fixed)"])
+    model_time = statistics.median(t - o for name in methods for t, o in zip(times[name], outside[name]))
+    base_rest = statistics.median(outside["sine (fixed)"])
     print(f"model: {params / 1e6:.2f} M parameters; batch 4, K=6, L=60, D=139, 20 DDIM steps, "
-          f"{torch.get_num_threads()} threads, median of {repeats}")
+          f"{torch.get_num_threads()} threads, median of {repeats}; model calls {model_time:.3f} s per run")
+    print("  wall ratio = median wall time / sine's; overhead ratio = (model time + the method's time outside")
+    print("  the model) / (model time + sine's), which the noise of a shared CPU in the model call does not blur")
     for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"  {name:16s} {med:7.3f} s   ratio to sine {med / base:.4f}  (+{100 * (med / base - 1):.2f}%)")
+        med, rest = statistics.median(ts), statistics.median(outside[name])
+        print(f"  {name:16s} wall {med:7.3f} s (ratio {med / base:.4f})   outside model {rest:6.3f} s   "
+              f"overhead ratio {(model_time + rest) / (model_time + base_rest):.4f}")
 
 
 def bench_solver(B=64, K=16, repeats=200) -> None:
     g = torch.Generator().manual_seed(0)
     L, D = 60, 139
     x, U, A, T = (torch.randn(B, K, L, D, generator=g) for _ in range(4))
-    problem = MixingProblem(x, U, A, T + 0.5, 0.5, overlap=30, root_channels=(4, 5, 6))
     build = []
     for _ in range(20):
+        problem = MixingProblem(x, U, A, T + 0.5, 0.5, overlap=30, root_channels=(4, 5, 6))
         start = time.perf_counter()
-        Q, q, _ = problem.quadratic()
+        Q, q, _ = problem.quadratic()  # the inner products are computed on first use, then cached
         build.append(time.perf_counter() - start)
     ramp = torch.linspace(0, 1, K, dtype=torch.float64).expand(B, K).contiguous()
     lower = (ramp - 0.2).clamp(0, 1)
@@ -98,12 +122,13 @@ def bench_solver(B=64, K=16, repeats=200) -> None:
             _, info = box_qp(Q, q, lo, hi, ramp)
             solve.append(time.perf_counter() - start)
         print(f"box QP B={B}, K={K} ({name}): median {1e3 * statistics.median(solve):.3f} ms, "
+              f"fastest {1e3 * min(solve):.3f} ms, "
               f"iterations max {int(info['iterations'].max())}")
     print(f"system build (B={B}, K={K}, L={L}, D={D}, float32 contraction): median "
           f"{1e3 * statistics.median(build):.2f} ms")
-    problem = MixingProblem(*(t[:4, :6] for t in (x, U, A, T)), 0.5, overlap=30, root_channels=(4, 5, 6))
     small = []
     for _ in range(50):
+        problem = MixingProblem(*(t[:4, :6] for t in (x, U, A, T)), 0.5, overlap=30, root_channels=(4, 5, 6))
         start = time.perf_counter()
         problem.quadratic()
         small.append(time.perf_counter() - start)
