@@ -19,9 +19,16 @@ import torch
 
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS
-from dpa_guidance import SamplingPreset, edge_preset
+from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 
-__all__ = ["NULL_CLASS", "edge_sampling_preset", "keep_mask_from_condition", "make_model_fn", "null_condition"]
+__all__ = [
+    "NULL_CLASS",
+    "edge_sampling_preset",
+    "keep_mask_from_condition",
+    "make_model_fn",
+    "null_condition",
+    "sample_classes",
+]
 
 NULL_CLASS = -1
 """The class id that marks an unconditional item in a class-conditioned ``model_fn`` call."""
@@ -95,3 +102,49 @@ def edge_sampling_preset(
         raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
     model_fn = make_model_fn(model)
     return edge_preset(model_fn, segment_length=length, root_channels=ROOT_CHANNELS, max_batch_size=max_batch_size)
+
+
+@torch.no_grad()
+def sample_classes(
+    model: DanceDecoder,
+    class_ids: torch.Tensor,
+    num_inference_steps: int = 50,
+    guidance_scale: float = 2.0,
+    eta: float = 1.0,
+    frames: int | None = None,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Single-class windows (no transition) by EDGE's DDIM with classifier-free guidance.
+
+    ``x0 = unc + guidance_scale * (cond - unc)`` from one batched call per step (EDGE's ``guided_forward``),
+    stepped by `edge_scheduler` (x0 clamped to [-1, 1], eps re-derived from it).
+
+    Args:
+        model: a class-conditioned `DanceDecoder` in eval mode.
+        class_ids: (B,) class id of each window.
+        num_inference_steps: DDIM steps (EDGE: 50).
+        guidance_scale: the CFG weight w (EDGE: 2; 1 is plain conditional sampling).
+        eta: DDIM noise (EDGE: 1).
+        frames: window length (default the model's `seq_len`).
+        generator: seeds the initial and per-step noise (a CPU generator).
+
+    Returns:
+        (B, frames, nfeats) normalised features.
+    """
+    if not model.is_class_conditional:
+        raise ValueError("`model` must be class-conditioned (num_classes set), got a feature-conditioned model")
+    frames = model.config.seq_len if frames is None else frames
+    ids = class_ids.long().to(model.device)
+    model_fn = make_model_fn(model)
+    scheduler = edge_scheduler()
+    scheduler.set_timesteps(num_inference_steps)
+    shape = (ids.shape[0], frames, model.config.nfeats)
+    x = torch.randn(shape, generator=generator).to(model.device, model.dtype)
+    null = torch.full_like(ids, NULL_CLASS)
+    for t in scheduler.timesteps:
+        both = model_fn(torch.cat((x, x)), t.expand(2 * ids.shape[0]).to(model.device), torch.cat((ids, null)))
+        conditional, unconditional = both.chunk(2)
+        x0 = unconditional + guidance_scale * (conditional - unconditional)
+        noise = torch.randn(shape, generator=generator).to(x)
+        x = scheduler.step(x0, t, x, eta=eta, use_clipped_model_output=True, variance_noise=noise).prev_sample
+    return x

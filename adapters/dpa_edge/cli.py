@@ -1,0 +1,455 @@
+"""``dpa-motion``: class-to-class motion transitions from the command line (and the functions behind it).
+
+Subcommands: ``classes``, ``transition``, ``compare`` (evaluation, `dpa_edge.evaluate`), ``train``
+(`dpa_edge.train`) and ``demo``. Sampling is EDGE's own long-form sampler (`edge_sampling_preset`: DDIM,
+cosine schedule, eta 1, overlap L/2, eps re-derived from the clipped x0) with the model's segment length;
+only the mixing weights differ between methods. Mistakes a person can make (an unknown class, method or
+file type, a bad model directory, fewer than 2 segments, 0 steps) end with a message, a non-zero exit code
+and no output file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from dpa_edge.assembly import AssembledMotion, assemble_motion
+from dpa_edge.export import (
+    MOTION_EXTENSIONS,
+    SUPPORTED_EXTENSIONS,
+    check_extension,
+    mp4_available,
+    write_motion,
+    write_video,
+)
+from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
+from dpa_edge.sampling import edge_sampling_preset, null_condition
+from dpa_guidance import SampleResult
+from dpa_guidance.guidance import TransitionGuidance
+
+if TYPE_CHECKING:  # matplotlib is imported only when something is rendered
+    from dpa_edge.render import Panel
+
+__all__ = [
+    "METHODS",
+    "Transition",
+    "UsageError",
+    "build_parser",
+    "check_method",
+    "class_id",
+    "generate_transition",
+    "load_motion_model",
+    "main",
+    "make_guidance",
+]
+
+METHODS = ("mdpa", "mdpa-adam", "linear", "sigmoid", "sine")
+"""``mdpa``: M-DPA with the exact solver; ``mdpa-adam``: the paper's 20 Adam steps; the rest: fixed schedules.
+All are built as `dpa_edge.evaluate` builds them, so the CLI's methods are the evaluated ones."""
+
+METHOD_TITLES = {"mdpa": "M-DPA", "mdpa-adam": "M-DPA (Adam)", "linear": "Linear", "sigmoid": "Sigmoid",
+                 "sine": "Sine"}  # fmt: skip
+
+DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
+"""Subcommands whose parser and main live in another module, imported only when used."""
+
+DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
+
+DEFAULT_SEGMENTS, DEFAULT_STEPS, DEFAULT_GUIDANCE_SCALE = 6, 50, 2.0
+
+
+class UsageError(ValueError):
+    """A mistake in what the user asked for: reported as one line on stderr, exit code 2."""
+
+
+def load_motion_model(directory: str | Path | None = None) -> PretrainedModel:
+    """Load a model directory (`dpa_edge.pretrained` layout), or the shipped default with ``None``.
+
+    Raises:
+        UsageError: naming the directory, when it is missing, incomplete, unreadable or not class-conditioned.
+    """
+    hint = " (the shipped model is missing: reinstall dpa-guidance, or pass --model DIR)" if directory is None else ""
+    directory = DEFAULT_MODEL_DIR if directory is None else Path(directory)
+    if not directory.is_dir():
+        raise UsageError(f"model directory {str(directory)!r} does not exist{hint}")
+    try:
+        loaded = load_pretrained(directory)
+    except (FileNotFoundError, ValueError) as error:  # these name the directory already
+        raise UsageError(str(error)) from None
+    except Exception as error:  # a corrupt file fails in many ways (JSON, safetensors, shapes): name the directory
+        raise UsageError(f"cannot load the model in {str(directory)!r}: {error}") from error
+    if not loaded.model.is_class_conditional:
+        raise UsageError(f"the model in {str(directory)!r} is conditioned on features, not on classes")
+    return loaded
+
+
+def class_id(motion_model: PretrainedModel, name: str) -> int:
+    """The model's id of class `name` (a UsageError listing the valid names if unknown)."""
+    if name not in motion_model.classes:
+        raise UsageError(f"unknown class {name!r}; the model's classes are: {', '.join(motion_model.classes)}")
+    return motion_model.classes.index(name)
+
+
+def check_method(method: str) -> str:
+    """`method` if it is one of `METHODS`, else a UsageError listing them."""
+    if method not in METHODS:
+        raise UsageError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+    return method
+
+
+def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None
+                  ) -> TransitionGuidance:  # fmt: skip
+    """The guidance of a method name, with the evaluation's settings (`dpa_edge.evaluate.DEFAULT_MDPA`).
+
+    Args:
+        method: one of `METHODS`.
+        guidance_scale: CFG weight (or ``"edge_ramp"``).
+        lam: weight of the overlap cost; ``None`` keeps the evaluation's.
+    """
+    from dpa_edge.evaluate import DEFAULT_MDPA
+    from dpa_edge.evaluate import make_guidance as evaluation_guidance
+
+    knobs = dict(DEFAULT_MDPA) if lam is None else {**DEFAULT_MDPA, "lam": lam}
+    return evaluation_guidance(check_method(method), guidance_scale, knobs)
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A sampled transition: the assembled motion, the sampler's per-step records and the settings used."""
+
+    motion: AssembledMotion
+    result: SampleResult
+    method: str
+    source: str
+    target: str
+    classes: tuple[str, ...]
+    seed: int
+    segment_length: int
+    overlap: int
+    guidance_scale: float | str
+    lam: float
+    wall_time: float
+
+    @property
+    def num_segments(self) -> int:
+        """K."""
+        return self.result.weights.shape[-1]
+
+    def frame_segments(self) -> np.ndarray:
+        """(T,) the 0-based segment whose mix each frame carries.
+
+        An overlap frame carries the earlier segment's: stitching copies segment k's tail into k+1's head.
+        """
+        hop = self.segment_length - self.overlap
+        frames = np.arange(self.motion.num_frames)
+        return np.minimum(np.maximum(frames - self.overlap, 0) // hop, self.num_segments - 1)
+
+    def frame_weights(self) -> np.ndarray:
+        """(T,) the final step's mixing weight of each frame's segment (`frame_segments`)."""
+        return self.result.weights[-1, 0].to(torch.float32).numpy()[self.frame_segments()]
+
+    def records(self) -> dict[str, object]:
+        """The per-step records and settings saved beside the motion in a ``.npz``."""
+        result = self.result
+        return {
+            "weights": result.weights[:, 0], "energy": result.energy[:, 0], "overlap_cost": result.overlap_cost[:, 0],
+            "objective": result.objective[:, 0], "timesteps": result.timesteps, "class_names": np.array(self.classes),
+            "source": self.source, "target": self.target, "method": self.method, "seed": self.seed,
+            "segment_length": self.segment_length, "overlap": self.overlap, "guidance_scale": str(self.guidance_scale),
+            "lam": self.lam, "frame_weights": self.frame_weights(),
+        }  # fmt: skip
+
+
+def generate_transition(
+    motion_model: PretrainedModel,
+    source: str,
+    target: str,
+    method: str = "mdpa",
+    num_segments: int = DEFAULT_SEGMENTS,
+    num_inference_steps: int = DEFAULT_STEPS,
+    seed: int = 0,
+    guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE,
+    lam: float | None = None,
+    progress: bool = True,
+) -> Transition:
+    """Sample one source-to-target transition with EDGE's sampler and the given mixing method.
+
+    Args:
+        motion_model: from `load_motion_model`.
+        source: the class the motion starts in.
+        target: the class it ends in.
+        method: one of `METHODS`.
+        num_segments: K >= 2 segments of the model's length, overlapping by half.
+        num_inference_steps: DDIM steps >= 1.
+        seed: seeds the initial and per-step noise (same seed, same noise for every method).
+        guidance_scale: CFG weight (or ``"edge_ramp"``).
+        lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.evaluate.DEFAULT_MDPA`).
+        progress: show a progress bar.
+    """
+    _check_counts(num_segments, num_inference_steps)
+    source_id, target_id = class_id(motion_model, source), class_id(motion_model, target)
+    guidance = make_guidance(method, guidance_scale, lam)
+    model = motion_model.model
+    preset = edge_sampling_preset(model)
+    sampler = preset.sampler
+    start = time.perf_counter()
+    result = sampler.sample(
+        source=torch.tensor(source_id), target=torch.tensor(target_id), null=null_condition(model),
+        num_segments=num_segments, feature_dim=model.config.nfeats, guidance=guidance,
+        num_inference_steps=num_inference_steps, eta=preset.eta, generator=torch.Generator().manual_seed(seed),
+        progress=progress,
+    )  # fmt: skip
+    wall_time = time.perf_counter() - start
+    segments = motion_model.normalizer.unnormalize(result.segments[0].to(torch.float32))
+    motion = assemble_motion(segments, sampler.overlap)
+    return Transition(motion, result, method, source, target, motion_model.classes, seed, sampler.segment_length,
+                      sampler.overlap, guidance_scale, guidance.config.lam, wall_time)  # fmt: skip
+
+
+def _check_counts(num_segments: int, num_inference_steps: int) -> None:
+    """UsageErrors for fewer than 2 segments or fewer than 1 step."""
+    if num_segments < 2:
+        raise UsageError(f"--segments must be at least 2 (the source and the target segment), got {num_segments}")
+    if num_inference_steps < 1:
+        raise UsageError(f"--steps must be at least 1, got {num_inference_steps}")
+
+
+def _panel(transition: Transition) -> Panel:
+    """The render panel of a transition."""
+    from dpa_edge.render import Panel
+
+    return Panel(METHOD_TITLES[transition.method], transition.motion.joints.numpy(),
+                 transition.frame_weights(), transition.frame_segments(), transition.num_segments)  # fmt: skip
+
+
+def write_video_of(path: str | Path, transitions: Sequence[Transition], progress: bool = True) -> Path:
+    """Render the transitions side by side into a video; ``.mp4`` falls back to ``.gif`` (said on stderr)."""
+    from dpa_edge.render import render_frames
+
+    path = Path(path)
+    if path.suffix.lower() == ".mp4" and not mp4_available():
+        path = path.with_suffix(".gif")
+        print(f"MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg): writing a GIF instead, {path}", file=sys.stderr)
+    frames, fps = render_frames([_panel(t) for t in transitions], fps=transitions[0].motion.fps, progress=progress)
+    return write_video(path, frames, fps)
+
+
+def write_transition(path: str | Path, transition: Transition, progress: bool = True) -> Path:
+    """Save a transition in the format of the path's extension (`SUPPORTED_EXTENSIONS`)."""
+    if check_extension(path) in MOTION_EXTENSIONS:
+        return write_motion(path, transition.motion, transition.records())
+    return write_video_of(path, [transition], progress)
+
+
+# ---------------------------------------------------------------------------------------------- commands
+
+
+def _cmd_classes(args: argparse.Namespace) -> int:
+    """Print the model's class names, one per line."""
+    print("\n".join(load_motion_model(args.model).classes))
+    return 0
+
+
+def _cmd_transition(args: argparse.Namespace) -> int:
+    """Sample one transition and save it to ``--out``."""
+    out = Path(args.out)
+    try:
+        check_extension(out)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    check_method(args.method)  # refuse an unknown method before loading anything
+    _check_counts(args.segments, args.steps)
+    motion_model = load_motion_model(args.model)
+    transition = generate_transition(
+        motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
+        args.guidance_scale, args.lam, progress=not args.quiet,
+    )  # fmt: skip
+    written = write_transition(out, transition, progress=not args.quiet)
+    if not args.quiet:
+        print(f"wrote {written} ({transition.motion.num_frames} frames, {transition.method}, "
+              f"{transition.source} -> {transition.target}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The demo (`run_demo`)."""
+    run_demo(Path(args.out), quick=args.quick, model=args.model, seed=args.seed, quiet=args.quiet)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- demo
+
+DEMO_SOURCE, DEMO_TARGET = "everyday", "dance"
+DEMO_METHODS = ("mdpa", "sine")
+DEMO_SETTINGS = {False: (DEFAULT_SEGMENTS, DEFAULT_STEPS), True: (3, 10)}
+"""(segments, steps) of the full demo and of ``--quick``."""
+
+
+def _demo_classes(classes: Sequence[str]) -> tuple[str, str]:
+    """The demo's source and target: everyday -> dance, or the model's first and last class without them."""
+    source = DEMO_SOURCE if DEMO_SOURCE in classes else classes[0]
+    target = DEMO_TARGET if DEMO_TARGET in classes else next(c for c in reversed(classes) if c != source)
+    return source, target
+
+
+def _seam_jump(transition: Transition) -> float | None:
+    """Mean joint-velocity jump (m/s^2) at the segment seams, from `dpa_edge.evaluate` (None if unavailable)."""
+    try:
+        from dpa_edge.evaluate import seam_frames, velocity_jumps
+    except ImportError:
+        return None
+    jumps = velocity_jumps(transition.motion.joints.numpy(), transition.motion.fps)
+    seams = seam_frames(transition.num_segments, transition.segment_length, transition.overlap)
+    return float(np.mean([jumps[b - 2] for b in seams if 2 <= b < len(jumps) + 2]))
+
+
+def summary_table(transitions: dict[str, Transition]) -> str:
+    """The demo's table: final control energy, final overlap cost, objective summed over steps, seam jump, time."""
+    header = ["method", "energy (last step)", "overlap cost (last step)", "objective (sum)", "seam jump m/s^2",
+              "sampling s"]  # fmt: skip
+    rows = []
+    for transition in transitions.values():
+        result = transition.result
+        seam = _seam_jump(transition)
+        rows.append([METHOD_TITLES[transition.method], f"{float(result.energy[-1, 0]):.4g}",
+                     f"{float(result.overlap_cost[-1, 0]):.4g}", f"{float(result.objective[:, 0].sum()):.4g}",
+                     "n/a" if seam is None else f"{seam:.3g}", f"{transition.wall_time:.1f}"])  # fmt: skip
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
+    lines = ["  ".join(cell.rjust(w) if i else cell.ljust(w) for i, (cell, w) in enumerate(zip(row, widths)))
+             for row in [header, *rows]]  # fmt: skip
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def run_demo(out: Path, quick: bool = False, model: str | Path | None = None, seed: int = 0,
+             quiet: bool = False) -> dict[str, Path]:  # fmt: skip
+    """Everyday -> dance with M-DPA and with Sine (same seed, sampler and stitching): files, plots, table.
+
+    Writes into `out`: the side-by-side video (MP4, or GIF without imageio-ffmpeg), the frame strip, the
+    weight-trajectory and control-energy plots, and ``.npz`` / ``.bvh`` / ``.pkl`` motions per method.
+
+    Returns:
+        What was written, by short name.
+    """
+    from dpa_edge.render import plot_energy, plot_weights, save_frame_strip
+
+    start = time.perf_counter()
+    motion_model = load_motion_model(model)
+    source, target = _demo_classes(motion_model.classes)
+    segments, steps = DEMO_SETTINGS[quick]
+    say = (lambda *a: None) if quiet else print
+    say(f"demo: {source} -> {target}, {segments} segments, {steps} steps, seed {seed}, model {motion_model.directory}")
+    transitions = {}
+    for method in DEMO_METHODS:
+        say(f"{METHOD_TITLES[method]}:")
+        transitions[method] = generate_transition(motion_model, source, target, method, segments, steps, seed,
+                                                  progress=not quiet)  # fmt: skip
+    files: dict[str, Path] = {}
+    for method, transition in transitions.items():
+        for extension in MOTION_EXTENSIONS:
+            name = f"{source}_to_{target}_{method}{extension}"
+            files[name] = write_transition(out / name, transition)
+    titles = {METHOD_TITLES[m]: t for m, t in transitions.items()}
+    files["video"] = write_video_of(out / "transition.mp4", list(transitions.values()), progress=not quiet)
+    files["frame strip"] = save_frame_strip(out / "frame_strip.png", [_panel(t) for t in transitions.values()])
+    files["weights plot"] = plot_weights(out / "weights.png", {n: t.result.weights[:, 0] for n, t in titles.items()})
+    files["energy plot"] = plot_energy(out / "energy.png", {n: t.result.energy[:, 0] for n, t in titles.items()})
+    print(summary_table(transitions))
+    print(f"\nfiles in {out.resolve()}:")
+    print("\n".join(f"  {path.name}" for path in files.values()))
+    say(f"demo finished in {time.perf_counter() - start:.0f} s")
+    return files
+
+
+def _delegate(command: str, argv: Sequence[str]) -> int:
+    """Run a subcommand whose parser and main live in another module, imported now."""
+    module_name = DELEGATED[command]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        if error.name == module_name:
+            missing = f"`dpa-motion {command}` is not available in this installation ({module_name} is missing)"
+            raise UsageError(missing) from None
+        raise UsageError(
+            f"`dpa-motion {command}` needs the package {error.name!r}: pip install 'dpa-guidance[motion]'"
+        ) from error
+    return int(module.main(list(argv)) or 0)
+
+
+def _guidance_scale(text: str) -> float | str:
+    """Parse ``--guidance-scale``: a number, or ``edge_ramp``."""
+    if text == "edge_ramp":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number or 'edge_ramp', got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``dpa-motion`` argument parser."""
+    parser = argparse.ArgumentParser(prog="dpa-motion", description="Long-range motion transitions with M-DPA.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    model_help = "model directory (default: the shipped model)"
+
+    classes = commands.add_parser("classes", help="list the model's classes, one per line")
+    classes.add_argument("--model", type=Path, help=model_help)
+    classes.set_defaults(run=_cmd_classes)
+
+    transition = commands.add_parser("transition", help="sample a source-to-target transition and save it")
+    transition.add_argument("--source", required=True, help="class the motion starts in")
+    transition.add_argument("--target", required=True, help="class the motion ends in")
+    transition.add_argument("--segments", type=int, default=DEFAULT_SEGMENTS, help="segments K (default %(default)s)")
+    transition.add_argument("--method", default="mdpa", help=f"one of {', '.join(METHODS)} (default %(default)s)")
+    transition.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="denoising steps (default %(default)s)")
+    transition.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
+    transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
+                            help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
+    transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
+    transition.add_argument("--model", type=Path, help=model_help)
+    transition.add_argument("--quiet", action="store_true", help="no progress bars or messages")
+    transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
+    transition.set_defaults(run=_cmd_transition)
+
+    for command, what in DELEGATED_HELP.items():
+        commands.add_parser(command, add_help=False, help=f"{what} (options: dpa-motion {command} --help)")
+
+    demo = commands.add_parser("demo", help="everyday-to-dance with M-DPA and Sine: video, plots, files, table")
+    demo.add_argument("--out", default="demo_output", help="output directory (default %(default)s)")
+    demo.add_argument("--quick", action="store_true", help="fewer steps and segments (for CI)")
+    demo.add_argument("--model", type=Path, help=model_help)
+    demo.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bars")
+    demo.set_defaults(run=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``dpa-motion`` with `argv` (default ``sys.argv[1:]``) and return the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] in DELEGATED:
+            return _delegate(argv[0], argv[1:])
+        args = build_parser().parse_args(argv)
+        return args.run(args)
+    except SystemExit as exit_:  # argparse: --help, or a malformed option (its message is printed already)
+        return exit_.code if isinstance(exit_.code, int) else 1
+    except (UsageError, ValueError, OSError) as error:
+        print(f"dpa-motion: error: {error}", file=sys.stderr)
+        return 2 if isinstance(error, UsageError) else 1
+    except KeyboardInterrupt:
+        print("dpa-motion: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,837 @@
+"""The paper's evaluation (section 5.3, Table 1, section 6) and what it does not measure.
+
+`compare` runs Ground Truth, Linear, Sigmoid, Sine, M-DPA (exact, the default solver) and M-DPA (Adam, the
+paper's solver) with one model, one sampler (EDGE's DDIM, hard stitching, overlap L/2), one guidance scale
+and the same seeds, segments and stitching for every method. The protocol:
+
+- N clips = windows after slicing: each long sequence of K segments (overlap L/2) is cross-fade assembled
+  and re-sliced into single-segment windows with stride L/2, which gives K windows per sequence (the
+  paper's ceil(N / (2K-1)) holds without overlap); ceil(N / K) sequences are drawn and the first N windows
+  kept. Sequences cycle over the transition pairs (source class -> each target class).
+- Ground truth: windows of the held-out split, balanced over the classes the generated windows cover, each
+  class's pool split into two disjoint halves (alternating blocks of consecutive windows); the reference
+  draw comes from one half and the Ground Truth row's draw from the other, with replacement when a half is
+  smaller than the draw (said in the output).
+- Features from FK joint positions, root-relative, Y-up (`dpa_edge.metrics`), frame time 1/fps of the data
+  by default (``frame_time="reference"``: the references' 1/60); every FID is printed with its counts.
+- Beyond the paper: a classifier's target probability along each sequence (`dpa_edge.classifier`: source
+  probability at the start, target probability at the end, monotonicity within a tolerance, the 10%-90% rise
+  length), the joint-velocity jump at segment seams as a percentile of the data's frame-to-frame
+  distribution, and control energy, overlap cost and objective per denoising step.
+
+Generation shards the sequences over `accelerate` processes (``accelerate launch -m dpa_edge.evaluate`` on
+GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each process runs a slice of the
+sequences, the main process gathers, scores and writes. Every sequence has its own initial-noise seed; the
+step noise (eta = 1) of a ``sample()`` call is seeded by the call's first sequence, so the results depend on
+the process count and `CompareConfig.batch_size` (how sequences are grouped into calls), and on nothing else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from accelerate import PartialState
+from accelerate.utils import gather_object
+
+from dpa_edge import metrics
+from dpa_edge.checkpoint import load_model_with_normalizer
+from dpa_edge.classifier import (
+    MIN_RISE,
+    RISE_LEVELS,
+    MotionClassifier,
+    accuracy,
+    sequence_probabilities,
+    train_classifier,
+    transition_metrics,
+    window_positions,
+)
+from dpa_edge.data.windows import WindowSet
+from dpa_edge.model import DanceDecoder
+from dpa_edge.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_positions
+from dpa_edge.sampling import make_model_fn, null_condition
+from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance, edge_scheduler, slice_windows
+
+__all__ = [
+    "FRAME_TIMES",
+    "METHODS",
+    "CompareConfig",
+    "build_parser",
+    "clip_classes",
+    "compare",
+    "ground_truth_draws",
+    "main",
+    "gradualness",
+    "make_guidance",
+    "protocol_counts",
+    "seam_frames",
+    "seam_metrics",
+    "transition_pairs",
+    "velocity_jumps",
+]
+
+METHODS = ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")
+LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
+          "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)"}
+FRAME_TIMES = ("data", "reference")
+SOURCE_CLASS = "everyday"
+GRADUAL_FRACTION = 0.5
+"""M-DPA's rise must span at least this fraction of the linear schedule's (the gradualness requirement)."""
+DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.1, "init": "ramp"}
+"""M-DPA's knobs for the evaluation, chosen by ``benchmarks/sweep_mdpa.py`` on the training split of the shipped
+default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults with trust_region 0.1."""
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """Settings of `compare`; ``asdict`` of it goes into the JSON's ``config``.
+
+    Args:
+        num_clips: N, windows after slicing per method (and GT clips per draw).
+        seed: the first sequence seed (sequence i uses seed + i); also seeds the GT draws.
+        num_segments: K segments per long sequence.
+        source: the source class (default ``"everyday"`` if the model has it, else its first class).
+        targets: target classes (default every other class).
+        guidance_scale: the CFG weight of every method (EDGE's 2).
+        mdpa: M-DPA's knobs (`DEFAULT_MDPA` keys), for both solvers (the Adam solver ignores trust_region).
+        num_inference_steps, eta: EDGE's DDIM (50 steps, eta 1).
+        frame_time: ``"data"`` (1/fps of the data) or ``"reference"`` (1/60, the references').
+        feature_set: ``"aist"`` (the references') or ``"paper"`` (the reconstruction).
+        diversity_pairs: ``None`` for all pairs (Bailando), else the number of sampled pairs.
+        batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call.
+        gt_block: consecutive data windows per block of the disjoint GT halves.
+        monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
+        methods: the methods to run (a subset of `METHODS`).
+    """
+
+    num_clips: int = 1000
+    seed: int = 0
+    num_segments: int = 5
+    source: str | None = None
+    targets: tuple[str, ...] | None = None
+    guidance_scale: float = 2.0
+    mdpa: dict = field(default_factory=lambda: dict(DEFAULT_MDPA))
+    num_inference_steps: int = 50
+    eta: float = 1.0
+    frame_time: str = "data"
+    feature_set: str = "aist"
+    diversity_pairs: int | None = None
+    batch_size: int = 64
+    max_batch_size: int | None = 1024
+    gt_block: int = 6
+    monotone_tolerance: float = 0.1
+    methods: tuple[str, ...] = METHODS
+
+    def __post_init__(self) -> None:
+        for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
+            if int(getattr(self, name)) < (2 if name in ("num_clips", "num_segments") else 1):
+                raise ValueError(f"`{name}` is too small, got {getattr(self, name)}")
+        if self.frame_time not in FRAME_TIMES:
+            raise ValueError(f"`frame_time` must be one of {FRAME_TIMES}, got {self.frame_time!r}")
+        if self.feature_set not in metrics.FEATURE_SETS:
+            raise ValueError(f"`feature_set` must be one of {metrics.FEATURE_SETS}, got {self.feature_set!r}")
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ValueError(f"`methods` must be a non-empty subset of {METHODS}, got {list(self.methods)}")
+        extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - {"warm_start", "prior_weight", "energy_weight"})
+        if extra:
+            raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ warm_start, prior_weight, energy_weight), "
+                             f"got {extra}")
+
+
+# protocol
+
+
+def transition_pairs(classes: Sequence[str], source: str | None = None,
+                     targets: Sequence[str] | None = None) -> list[tuple[str, str]]:
+    """Every transition pair the classes allow: `source` -> each target (default every other class).
+
+    Args:
+        classes: the model's class names.
+        source: the source class; defaults to ``"everyday"`` when present, else ``classes[0]``.
+        targets: the target classes; default all classes but the source.
+
+    Returns:
+        ``[(source, target), ...]`` in class order.
+    """
+    classes = list(classes)
+    source = (SOURCE_CLASS if SOURCE_CLASS in classes else classes[0]) if source is None else source
+    if source not in classes:
+        raise ValueError(f"unknown source class {source!r}; the model has {classes}")
+    targets = [c for c in classes if c != source] if targets is None else list(targets)
+    bad = [t for t in targets if t not in classes or t == source]
+    if bad or not targets:
+        raise ValueError(f"`targets` must be classes other than the source {source!r} among {classes}, got {targets}")
+    return [(source, t) for t in targets]
+
+
+def protocol_counts(num_clips: int, num_segments: int, segment_length: int, overlap: int,
+                    stride: int) -> tuple[int, int]:
+    """``(windows per long sequence, long sequences)`` for N clips after re-slicing.
+
+    A sequence of K segments overlapping by o has ``L + (K-1)(L-o)`` frames and
+    ``(frames - L) // stride + 1`` windows; ceil(N / that) sequences give at least N windows.
+    """
+    frames = segment_length + (num_segments - 1) * (segment_length - overlap)
+    per_sequence = (frames - segment_length) // stride + 1
+    return per_sequence, math.ceil(num_clips / per_sequence)
+
+
+def _split_halves(members: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """Alternate blocks of consecutive `members` between two halves (a single block is cut in two)."""
+    if len(members) <= block:
+        cut = max(1, len(members) // 2)
+        return members[:cut], members[cut:]
+    blocks = np.arange(len(members)) // block
+    return members[blocks % 2 == 0], members[blocks % 2 == 1]
+
+
+def _draw(pool: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
+    """`count` indices from `pool`: without replacement when it is large enough, else with."""
+    replace_ = len(pool) < count
+    return rng.choice(pool, size=count, replace=replace_), replace_
+
+
+def ground_truth_draws(labels: np.ndarray, classes: Sequence[str], cover: Sequence[str], num_clips: int,
+                       seed: int = 0, block: int = 6) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Two disjoint class-balanced draws of data windows: the reference and the Ground Truth row's.
+
+    Args:
+        labels: (N,) class index of each data window (windows of a class in clip and time order).
+        classes: the data's class names (`labels` index them).
+        cover: the classes to balance over (those the generated windows cover).
+        num_clips: windows per draw (split evenly over `cover`, the remainder to the first classes).
+        seed: seeds the draws.
+        block: consecutive windows per block; blocks alternate between the halves the two draws use.
+
+    Returns:
+        ``(reference indices, second indices, info)``; info gives per class the count drawn, the pool
+        sizes of the halves and whether a draw was with replacement.
+    """
+    rng = np.random.default_rng(seed)
+    reference, second, info = [], [], {}
+    for position, name in enumerate(cover):
+        if name not in classes:
+            raise ValueError(f"unknown class {name!r} in `cover`; the data has {list(classes)}")
+        members = np.flatnonzero(np.asarray(labels) == list(classes).index(name))
+        first_half, second_half = _split_halves(members, block)
+        if len(first_half) == 0 or len(second_half) == 0:
+            raise ValueError(f"class {name!r} has {len(members)} held-out windows; two disjoint draws need >= 2")
+        count = num_clips // len(cover) + (position < num_clips % len(cover))
+        drawn_a, replaced_a = _draw(first_half, count, rng)
+        drawn_b, replaced_b = _draw(second_half, count, rng)
+        reference.append(drawn_a)
+        second.append(drawn_b)
+        info[name] = {"count": int(count), "pools": [len(first_half), len(second_half)],
+                      "with_replacement": bool(replaced_a or replaced_b)}
+    return np.concatenate(reference), np.concatenate(second), info
+
+
+# seam metrics
+
+
+def velocity_jumps(positions: np.ndarray, fps: float) -> np.ndarray:
+    """Joint-velocity change per frame, mean over joints: ``|p[t+1] - 2 p[t] + p[t-1]| fps^2``, (..., T-2).
+
+    Entry t-1 is the jump between the velocity into frame t and out of it.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    second = positions[..., 2:, :, :] - 2 * positions[..., 1:-1, :, :] + positions[..., :-2, :, :]
+    return np.linalg.norm(second, axis=-1).mean(axis=-1) * fps**2
+
+
+def seam_frames(num_segments: int, segment_length: int, overlap: int) -> list[int]:
+    """First frame after each segment's end in the assembled sequence: ``k (L-o) + L``, k = 0..K-2.
+
+    Under hard stitching the overlaps are identical, so the only place two segments' own predictions meet
+    is where segment k ends and segment k+1 continues alone.
+    """
+    hop = segment_length - overlap
+    return [k * hop + segment_length for k in range(num_segments - 1)]
+
+
+def seam_metrics(positions: np.ndarray, seams: Sequence[int], data_jumps: np.ndarray, fps: float) -> dict:
+    """The velocity jump at segment seams against the data's own frame-to-frame distribution.
+
+    Args:
+        positions: (S, T, J, 3) joint positions of the assembled sequences (global, any up axis).
+        seams: the seam frames b (the jump between velocities p[b-1]-p[b-2] and p[b]-p[b-1]).
+        data_jumps: (M,) `velocity_jumps` of the data's frames, the reference distribution.
+        fps: the frame rate.
+
+    Returns:
+        ``seam_jump`` and ``interior_jump`` (mean m/s^2 at seams and elsewhere), ``data_jump`` (the data's
+        mean), ``seam_percentile`` (mean percentile of the seam jumps in the data's distribution) and its
+        median, ``seam_ratio`` (seam / interior).
+    """
+    jumps = velocity_jumps(positions, fps)
+    columns = [b - 2 for b in seams]
+    at_seams = jumps[:, columns].reshape(-1)
+    interior = np.delete(jumps, columns, axis=1).reshape(-1)
+    reference = np.sort(np.asarray(data_jumps, dtype=np.float64).reshape(-1))
+    percentiles = np.searchsorted(reference, at_seams, side="right") / len(reference) * 100
+    interior_mean = float(interior.mean()) if interior.size else math.nan
+    return {
+        "seam_jump": float(at_seams.mean()),
+        "interior_jump": interior_mean,
+        "data_jump": float(reference.mean()),
+        "seam_percentile": float(percentiles.mean()),
+        "seam_percentile_median": float(np.median(percentiles)),
+        "seam_ratio": float(at_seams.mean() / interior_mean) if interior_mean else math.nan,
+    }
+
+
+# generation
+
+NOISE_SEED_OFFSET = 10_000_019
+"""Per-call step-noise generators are seeded ``seed + NOISE_SEED_OFFSET + first sequence id``."""
+
+
+def make_guidance(method: str, guidance_scale: float = 2.0,
+                  mdpa: dict | None = None) -> ControlEnergyGuidance | ScheduleGuidance:
+    """The guider of a method of `METHODS`, all with the same guidance scale.
+
+    Args:
+        method: ``"linear"``, ``"sigmoid"``, ``"sine"`` (heuristic schedules), ``"mdpa"`` (exact solver) or
+            ``"mdpa-adam"`` (the paper's 20 Adam steps).
+        guidance_scale: the CFG weight.
+        mdpa: M-DPA's knobs (default `DEFAULT_MDPA`); heuristics take its lam and energy_weighting so that
+            their recorded objective is the same J.
+
+    Returns:
+        The guider.
+    """
+    mdpa = dict(DEFAULT_MDPA if mdpa is None else mdpa)
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+    if method in ("linear", "sigmoid", "sine"):
+        return ScheduleGuidance(method, guidance_scale=guidance_scale, lam=mdpa.get("lam", 1.0),
+                                energy_weighting=mdpa.get("energy_weighting", DEFAULT_MDPA["energy_weighting"]))
+    if method == "mdpa-adam":
+        mdpa.pop("trust_region", None)
+        return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="adam", **mdpa)
+    return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="exact", **mdpa)
+
+
+@dataclass(frozen=True)
+class _Generation:
+    """What every method's generation shares: the sampler, conditions and sizes."""
+
+    sampler: LongRangeSampler
+    class_ids: dict
+    null: torch.Tensor
+    feature_dim: int
+    config: CompareConfig
+    device: torch.device
+
+
+def _latents(ids: Sequence[int], seed: int, shape: tuple[int, ...]) -> torch.Tensor:
+    """Initial noise (len(ids), *shape), sequence i drawn from its own generator seeded ``seed + i``."""
+    return torch.stack([torch.randn(shape, generator=torch.Generator().manual_seed(seed + i)) for i in ids])
+
+
+def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: list[int]) -> list[dict]:
+    """One batched ``sample()`` call for sequences `ids` of one transition pair -> per-sequence records."""
+    config, sampler = setup.config, setup.sampler
+    shape = (config.num_segments, sampler.segment_length, setup.feature_dim)
+    result = sampler.sample(
+        source=torch.tensor(setup.class_ids[pair[0]]), target=torch.tensor(setup.class_ids[pair[1]]),
+        null=setup.null, num_segments=config.num_segments, batch_size=len(ids), feature_dim=setup.feature_dim,
+        guidance=guidance, num_inference_steps=config.num_inference_steps, eta=config.eta,
+        generator=torch.Generator().manual_seed(config.seed + NOISE_SEED_OFFSET + ids[0]),
+        latents=_latents(ids, config.seed, shape).to(setup.device), progress=False,
+    )
+    keys = ("energy", "overlap_cost", "objective")
+    return [
+        {"id": i, "pair": list(pair), "sequence": result.sequence[b].float().cpu().numpy(),
+         "weights": result.weights[:, b].float().cpu().numpy(),
+         **{k: getattr(result, k)[:, b].float().cpu().numpy() for k in keys}}
+        for b, i in enumerate(ids)
+    ]
+
+
+def _generate(setup: _Generation, method: str, jobs: list[tuple[int, tuple[str, str]]]) -> list[dict]:
+    """Every sequence of `jobs` ((id, pair) pairs) under `method`, sharded over processes, sorted by id."""
+    guidance = make_guidance(method, setup.config.guidance_scale, setup.config.mdpa)
+    state = process_state()
+    local: list[dict] = []
+    with state.split_between_processes(jobs) as mine, torch.no_grad():
+        for pair in dict.fromkeys(p for _, p in mine):
+            ids = [i for i, p in mine if p == pair]
+            for start in range(0, len(ids), setup.config.batch_size):
+                local += _generate_chunk(setup, guidance, pair, ids[start : start + setup.config.batch_size])
+    return sorted(gather_object(local), key=lambda record: record["id"])
+
+
+def process_state() -> PartialState:
+    """The `accelerate` process state; on a machine without CUDA, CPU processes (``torchrun``)."""
+    return PartialState(cpu=not torch.cuda.is_available())
+
+
+# scoring
+
+
+def _feature_fps(config: CompareConfig) -> float:
+    """The kinetic features' frame rate: the data's, or the references' 60."""
+    return FPS if config.frame_time == "data" else 1 / metrics.REFERENCE_FRAME_TIME
+
+
+def _features(clips_z_up: np.ndarray, config: CompareConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(kinetic, geometric, Y-up root-relative positions)`` of (N, L, J, 3) Z-up clips."""
+    positions = metrics.to_feature_frame(clips_z_up, up="z")
+    kinetic, geometric = metrics.extract_features(positions, config.feature_set, fps=_feature_fps(config))
+    return kinetic, geometric, positions
+
+
+def _distribution_scores(clips_z_up: np.ndarray, reference: tuple[np.ndarray, np.ndarray],
+                         config: CompareConfig) -> dict:
+    """FID_k, FID_m (with counts), Div_k, Div_m and acceleration/jerk statistics of clips."""
+    kinetic, geometric, positions = _features(clips_z_up, config)
+    diversity = {"num_pairs": config.diversity_pairs, "seed": config.seed}
+    return {
+        "fid_k": metrics.fid(reference[0], kinetic),
+        "fid_m": metrics.fid(reference[1], geometric),
+        "div_k": metrics.diversity(kinetic, reference[0], **diversity),
+        "div_m": metrics.diversity(geometric, reference[1], **diversity),
+        "num_gt": len(reference[0]),
+        "num_generated": len(kinetic),
+        **metrics.acceleration_jerk_stats(positions, fps=FPS),
+    }
+
+
+def _control_scores(records: list[dict]) -> dict:
+    """Control energy, overlap cost, objective and weights per denoising step (mean over sequences)."""
+    out = {}
+    for key in ("energy", "overlap_cost", "objective"):
+        values = np.stack([r[key] for r in records]).astype(np.float64)
+        out[f"{key}_per_step"] = values.mean(axis=0).tolist()
+        out[f"{key}_total"] = float(values.sum(axis=1).mean())
+    out["energy_peak"] = float(max(out["energy_per_step"]))
+    out["weights_per_step"] = np.stack([r["weights"] for r in records]).mean(axis=0).tolist()
+    return out
+
+
+def _transition_scores(positions: torch.Tensor, records: list[dict], classifier: MotionClassifier,
+                       config: CompareConfig) -> dict:
+    """Transition fidelity from the classifier's probabilities along each sequence (and per pair)."""
+    probabilities, centres = sequence_probabilities(classifier, positions)
+    rows = torch.arange(len(records))
+    source = torch.tensor([classifier.class_index(r["pair"][0]) for r in records])
+    target = torch.tensor([classifier.class_index(r["pair"][1]) for r in records])
+    curves = probabilities[rows, :, target].numpy()
+    sources = probabilities[rows, 0, source].numpy()
+    scores = transition_metrics(curves, sources, centres.numpy(), config.monotone_tolerance)
+    pairs = [tuple(r["pair"]) for r in records]
+    scores["per_pair"] = {}
+    for pair in dict.fromkeys(pairs):
+        members = np.array([p == pair for p in pairs])
+        part = transition_metrics(curves[members], sources[members], centres.numpy(), config.monotone_tolerance)
+        keys = ("target_prob_end", "rise_frames", "max_drop", "monotone")
+        scores["per_pair"]["->".join(pair)] = {k: part[k] for k in keys}
+    rises = [v["rise_frames"] for v in scores["per_pair"].values() if math.isfinite(v["rise_frames"])]
+    scores["rise_frames_pooled"] = scores["rise_frames"]
+    scores["rise_frames"] = float(np.mean(rises)) if rises else math.nan
+    scores["rise_pairs"] = len(rises)
+    return scores
+
+
+def clip_classes(classifier: MotionClassifier, clips: torch.Tensor | np.ndarray) -> dict:
+    """The fraction of clips (N, L, J, 3) the classifier assigns to each class (what the FID sets contain)."""
+    predicted = classifier.predict_proba(torch.as_tensor(clips, dtype=torch.float32)).argmax(dim=-1)
+    counts = torch.bincount(predicted, minlength=len(classifier.classes)).double() / len(predicted)
+    return dict(zip(classifier.classes, counts.tolist()))
+
+
+def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, classifier: MotionClassifier,
+                  gt: dict, config: CompareConfig, segment_length: int) -> dict:
+    """All metrics of one method's sequences."""
+    features = torch.from_numpy(np.stack([r["sequence"] for r in records]))
+    if normalizer is not None:
+        features = normalizer.unnormalize(features)
+    positions = features_to_positions(features)
+    clips = slice_windows(positions, segment_length, segment_length // 2).flatten(0, 1)[: config.num_clips]
+    seams = seam_frames(config.num_segments, segment_length, segment_length // 2)
+    return {
+        **_distribution_scores(clips.numpy(), gt["reference_features"], config),
+        "clip_classes": clip_classes(classifier, clips),
+        **_transition_scores(positions, records, classifier, config),
+        **seam_metrics(positions.numpy(), seams, gt["jumps"], FPS),
+        **{f"pose_{k}": v for k, v in seam_metrics(_pose(positions.numpy()), seams, gt["pose_jumps"], FPS).items()},
+        **_control_scores(records),
+    }
+
+
+def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfig,
+                  classifier: MotionClassifier) -> dict:
+    """The reference and second GT draws, their features, the GT row and the data's velocity jumps."""
+    reference, second, info = ground_truth_draws(windows.labels.numpy(), windows.classes, cover, config.num_clips,
+                                                 seed=config.seed, block=config.gt_block)
+    positions = window_positions(windows).numpy()
+    kinetic, geometric, _ = _features(positions[reference], config)
+    row = _distribution_scores(positions[second], (kinetic, geometric), config)
+    row["clip_classes"] = clip_classes(classifier, positions[second])
+    jumps = velocity_jumps(positions[reference], FPS)
+    pose_jumps = velocity_jumps(_pose(positions[reference]), FPS)
+    return {"reference_features": (kinetic, geometric), "jumps": jumps, "pose_jumps": pose_jumps, "row": row,
+            "draw": info}
+
+
+def _pose(positions: np.ndarray) -> np.ndarray:
+    """Joint positions relative to each frame's root (..., T, J, 3): the pose without the root's motion."""
+    return positions - positions[..., :1, :]
+
+
+# the comparison
+
+
+def _sampler(model: DanceDecoder, config: CompareConfig) -> LongRangeSampler:
+    """EDGE's DDIM sampler for `model`: overlap L/2, hard stitching, eps re-derived from the clipped x0."""
+    length = model.config.seq_len
+    return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
+                            overlap=length // 2, root_channels=ROOT_CHANNELS, max_batch_size=config.max_batch_size,
+                            use_clipped_model_output=True)
+
+
+def _check_inputs(model: DanceDecoder, classes: Sequence[str], windows: WindowSet) -> None:
+    """Refuse a model whose classes or window length do not match the data."""
+    if not model.is_class_conditional or model.config.num_classes != len(classes):
+        raise ValueError(f"`model` must be class-conditioned on {len(classes)} classes ({list(classes)}), got "
+                         f"num_classes={model.config.num_classes}")
+    if windows.local_rotations.shape[1] != model.config.seq_len:
+        raise ValueError(f"the data windows have {windows.local_rotations.shape[1]} frames, the model's segments "
+                         f"{model.config.seq_len}")
+
+
+def gradualness(scores: dict, linear: dict) -> dict:
+    """Whether a method's transition stays gradual against the linear schedule's (the issue's requirement).
+
+    Over the transition pairs where both rise (per-pair mean curves), ``rise_ratio`` = the method's summed rise
+    length / the linear one's; gradual when ``rise_ratio >= GRADUAL_FRACTION`` and the pooled mean curve is
+    monotone within the tolerance.
+
+    Args:
+        scores: a method's scores (`compare`'s per-method dict).
+        linear: the linear schedule's scores.
+
+    Returns:
+        ``{"rise_ratio", "gradual"}``.
+    """
+    common = [p for p, v in linear["per_pair"].items()
+              if _finite(v["rise_frames"]) and _finite(scores["per_pair"].get(p, {}).get("rise_frames"))]
+    linear_rise = sum(linear["per_pair"][p]["rise_frames"] for p in common)
+    rise = sum(scores["per_pair"][p]["rise_frames"] for p in common)
+    ratio = rise / linear_rise if linear_rise > 0 else math.nan
+    return {"rise_ratio": ratio, "gradual": bool(scores["monotone"] and _finite(ratio) and ratio >= GRADUAL_FRACTION)}
+
+
+def _finite(value) -> bool:
+    """Whether `value` is a finite number (None and NaN are not)."""
+    return value is not None and math.isfinite(value)
+
+
+def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict) -> dict:
+    """The JSON's ``config``: every protocol setting, stated."""
+    length = model.config.seq_len
+    return {
+        **asdict(config),
+        "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
+        "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
+        "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
+        "sampler": "EDGE DDIM (cosine, clip x0, trailing), hard stitching, linear cross-fade; same for all methods",
+        "frame_time_seconds": 1 / _feature_fps(config), "fps": FPS, "kinetic_acceleration": "reference",
+        "diversity": "all pairs" if config.diversity_pairs is None else f"{config.diversity_pairs} sampled pairs",
+        "features": "FK joint positions, root-relative (frame 0), Y-up", "gt_split": "held out (test)",
+        "gt_draw": gt["draw"], "gt_with_replacement": any(v["with_replacement"] for v in gt["draw"].values()),
+        "gradual_fraction": GRADUAL_FRACTION, "rise_levels": list(RISE_LEVELS), "min_rise": MIN_RISE,
+        "num_processes": process_state().num_processes,
+    }
+
+
+def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,
+            classifier: MotionClassifier, config: CompareConfig | None = None) -> dict:
+    """Run the protocol (module docstring) for every method of ``config.methods``; scored on the main process.
+
+    Args:
+        model: the class-conditioned denoiser, in eval mode.
+        normalizer: the model's normaliser (its outputs are normalised features), or None.
+        classes: the model's class names (class id = position).
+        gt_windows: held-out data windows of the model's segment length.
+        classifier: the motion classifier of the transition metrics (its classes include the pairs').
+        config: the settings (default `CompareConfig()`).
+
+    Returns:
+        ``{"ground_truth": {...}, "methods": {method: {...}}, "config": {...}}`` (processes other than the
+        main one return the same structure with empty ``methods``).
+    """
+    config = CompareConfig() if config is None else config
+    _check_inputs(model, classes, gt_windows)
+    pairs = transition_pairs(classes, config.source, config.targets)
+    length = model.config.seq_len
+    counts = protocol_counts(config.num_clips, config.num_segments, length, length // 2, length // 2)
+    jobs = [(i, pairs[i % len(pairs)]) for i in range(counts[1])]
+    cover = list(dict.fromkeys([pairs[0][0]] + [t for _, t in pairs]))
+    gt = _ground_truth(gt_windows, cover, config, classifier)
+    state = process_state()
+    model.to(state.device)
+    setup = _Generation(_sampler(model, config), {c: i for i, c in enumerate(classes)}, null_condition(model),
+                        model.config.nfeats, config, state.device)
+    results, timing = {}, {}
+    for method in config.methods:
+        start = time.perf_counter()
+        records = _generate(setup, method, jobs)
+        if state.is_main_process:
+            results[method] = _score_method(records, normalizer, classifier, gt, config, length)
+        timing[method] = time.perf_counter() - start
+    if "linear" in results:
+        for scores in results.values():
+            scores.update(gradualness(scores, results["linear"]))
+    described = _describe(config, model, pairs, counts, gt)
+    return {"ground_truth": gt["row"], "methods": results, "config": {**described, "seconds": timing}}
+
+
+# output: table, JSON, figures
+
+_COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m", "Div_m"),
+            ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
+            ("source_prob_start", "P_src(0)"), ("target_prob_end", "P_tgt(T)"), ("rise_frames", "rise"),
+            ("rise_ratio", "rise/lin"), ("max_drop", "drop"), ("seam_percentile", "seam pct"),
+            ("seam_ratio", "seam/int"), ("energy_total", "energy"))
+
+
+def _cell(value) -> str:
+    """One table cell."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def format_table(results: dict) -> str:
+    """A markdown table of the comparison, then the sample counts of every FID."""
+    header = ["method", *(name for _, name in _COLUMNS), "gradual"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = {"ground_truth": results["ground_truth"], **results["methods"]}
+    for method, scores in rows.items():
+        cells = [_cell(scores.get(key)) for key, _ in _COLUMNS] + [_cell(scores.get("gradual"))]
+        lines.append("| " + " | ".join([LABELS[method], *cells]) + " |")
+    lines.append("")
+    for method, scores in rows.items():
+        lines.append(f"{LABELS[method]}: FID_k {scores['fid_k']:.4g}, FID_m {scores['fid_m']:.4g} "
+                     f"({scores['num_generated']} clips against {scores['num_gt']} GT clips)")
+    return "\n".join(lines)
+
+
+def _json_ready(value):
+    """`value` with numpy scalars as Python numbers, tuples as lists and NaN as None."""
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    return value
+
+
+def write_json(results: dict, path: str | Path) -> Path:
+    """Write `results` as strict JSON (NaN as null) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_json_ready(results), indent=1, allow_nan=False) + "\n")
+    return path
+
+
+def plot_figures(results: dict, directory: str | Path) -> list[Path]:
+    """Paper Fig. 4 (M-DPA's weights per step and segment), Fig. 5 (energy per step) and the probability curves.
+
+    Args:
+        results: what `compare` returned.
+        directory: where the PNG files go.
+
+    Returns:
+        The written files.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    methods = results["methods"]
+    written = []
+    for name, draw in (("weights", _plot_weights), ("energy", _plot_energy), ("target_probability", _plot_curves)):
+        figure = draw(plt, methods)
+        if figure is not None:
+            written.append(directory / f"{name}.png")
+            figure.savefig(written[-1], dpi=120, bbox_inches="tight")
+            plt.close(figure)
+    return written
+
+
+def _plot_weights(plt, methods: dict):
+    """Mean optimised weight of every segment over the denoising steps (paper Fig. 4)."""
+    solvers = [m for m in ("mdpa", "mdpa-adam") if m in methods]
+    if not solvers:
+        return None
+    figure, axes = plt.subplots(1, len(solvers), figsize=(5 * len(solvers), 3.5), squeeze=False)
+    for axis, method in zip(axes[0], solvers):
+        weights = np.asarray(methods[method]["weights_per_step"])
+        for k in range(weights.shape[1]):
+            axis.plot(weights[:, k], label=f"segment {k + 1}")
+        axis.set(title=LABELS[method], xlabel="denoising step", ylabel="mixing weight w_k", ylim=(-0.05, 1.05))
+        axis.legend(fontsize=7)
+    return figure
+
+
+def _plot_energy(plt, methods: dict):
+    """Raw control energy per denoising step, Sine against M-DPA (paper Fig. 5)."""
+    shown = [m for m in ("sine", "mdpa", "mdpa-adam") if m in methods]
+    if not shown:
+        return None
+    figure, axis = plt.subplots(figsize=(5, 3.5))
+    for method in shown:
+        axis.plot(methods[method]["energy_per_step"], label=LABELS[method])
+    axis.set(xlabel="denoising step", ylabel="control energy sum_k mean(u_k^2)", yscale="log")
+    axis.legend()
+    return figure
+
+
+def _plot_curves(plt, methods: dict):
+    """The classifier's mean target probability along the sequence, per method."""
+    figure, axis = plt.subplots(figsize=(5, 3.5))
+    for method, scores in methods.items():
+        axis.plot(scores["curve_centres"], scores["curve"], label=LABELS[method])
+    axis.set(xlabel="frame (window centre)", ylabel="P(target class)", ylim=(-0.02, 1.02))
+    axis.legend(fontsize=8)
+    return figure
+
+
+# command line
+
+
+def load_classifier(directory: str | Path | None, train_windows: WindowSet | None = None,
+                    seed: int = 0) -> MotionClassifier:
+    """The classifier saved in `directory`, else one trained on `train_windows` (saved there when given).
+
+    Args:
+        directory: a `MotionClassifier.save_pretrained` folder, or None.
+        train_windows: the training split, used when `directory` holds no classifier.
+        seed: the training seed.
+
+    Returns:
+        The classifier, in eval mode.
+    """
+    if directory is not None and (Path(directory) / "config.json").is_file():
+        return MotionClassifier.from_pretrained(directory).eval()
+    if train_windows is None:
+        raise ValueError(f"no classifier in {directory} and no `train_windows` to train one")
+    classifier = train_classifier(train_windows, seed=seed)
+    if directory is not None:
+        classifier.save_pretrained(directory)
+    return classifier
+
+
+CLASSES_FILE = "classes.json"
+
+
+def load_model(directory: str | Path | None = None) -> tuple[DanceDecoder, MinMaxNormalizer | None, tuple[str, ...]]:
+    """A trained model folder (`dpa_edge.train` layout) or, with None, the shipped default.
+
+    Args:
+        directory: a folder with the model (safetensors + config.json), its normaliser and ``classes.json``.
+
+    Returns:
+        ``(model in eval mode, normaliser or None, class names)``.
+    """
+    if directory is None:
+        from dpa_edge.pretrained import load_default
+
+        default = load_default()
+        return default.model.eval(), default.normalizer, tuple(default.classes)
+    classes_path = Path(directory) / CLASSES_FILE
+    if not classes_path.is_file():
+        raise FileNotFoundError(f"no {CLASSES_FILE} in {directory}: a model folder lists its class names there")
+    model, normalizer = load_model_with_normalizer(directory)
+    return model, normalizer, tuple(json.loads(classes_path.read_text()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m dpa_edge.evaluate`` (``dpa-motion compare``) arguments."""
+    parser = argparse.ArgumentParser(prog="dpa-motion compare", description=__doc__.split("\n")[0])
+    parser.add_argument("--num-clips", type=int, default=1000, help="N clips per method (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="first sequence seed (default 0)")
+    parser.add_argument("--segments", type=int, default=5, help="K segments per long sequence (default 5)")
+    parser.add_argument("--source", help="source class (default everyday)")
+    parser.add_argument("--target", action="append", help="target class (repeat; default every other class)")
+    parser.add_argument("--json", type=Path, help="write the results here")
+    parser.add_argument("--plots", type=Path, help="write the figures into this folder")
+    parser.add_argument("--model", type=Path, help="a trained model folder (default: the shipped default)")
+    parser.add_argument("--classifier", type=Path, help="classifier folder: loaded if present, else trained + saved")
+    parser.add_argument("--guidance-scale", type=float, default=2.0, help="CFG weight of every method (default 2)")
+    parser.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
+    parser.add_argument("--frame-time", choices=FRAME_TIMES, default="data",
+                        help="kinetic frame time: 1/fps of the data (default) or the references' 1/60")
+    parser.add_argument("--feature-set", choices=metrics.FEATURE_SETS, default="aist")
+    parser.add_argument("--diversity-pairs", type=int, help="sampled pairs for diversity (default all pairs)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    parser.add_argument("--batch-size", type=int, default=64, help="sequences per sample() call")
+    parser.add_argument("--lam", type=float, default=DEFAULT_MDPA["lam"], help="M-DPA overlap-cost weight")
+    parser.add_argument("--energy-weighting", default=DEFAULT_MDPA["energy_weighting"], help="M-DPA c_t")
+    parser.add_argument("--trust-region", type=float, default=DEFAULT_MDPA["trust_region"],
+                        help="M-DPA exact-solver trust region (<= 0: none)")
+    parser.add_argument("--init", default=DEFAULT_MDPA["init"], help="M-DPA initial weights")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
+    return parser
+
+
+def _config_from_args(args: argparse.Namespace) -> CompareConfig:
+    """The `CompareConfig` of parsed arguments."""
+    mdpa = {"lam": args.lam, "energy_weighting": args.energy_weighting, "init": args.init,
+            "trust_region": args.trust_region if args.trust_region > 0 else None}
+    return CompareConfig(num_clips=args.num_clips, seed=args.seed, num_segments=args.segments, source=args.source,
+                         targets=tuple(args.target) if args.target else None, guidance_scale=args.guidance_scale,
+                         mdpa=mdpa, num_inference_steps=args.steps, frame_time=args.frame_time,
+                         feature_set=args.feature_set, diversity_pairs=args.diversity_pairs,
+                         batch_size=args.batch_size, methods=tuple(args.methods))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the comparison on the shipped default model (or ``--model``) and the embedded data."""
+    from dpa_edge.data import embedded_windows
+
+    args = build_parser().parse_args(argv)
+    config = _config_from_args(args)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    model, normalizer, classes = load_model(args.model)
+    gt_windows = embedded_windows("test", window=model.config.seq_len)
+    train_windows = None
+    directory = args.classifier
+    if directory is None or not (directory / "config.json").is_file():
+        train_windows = embedded_windows("train", window=model.config.seq_len)
+    classifier = load_classifier(directory, train_windows)
+    results = compare(model, normalizer, classes, gt_windows, classifier, config)
+    if not process_state().is_main_process:
+        return 0
+    results["config"]["classifier_held_out"] = accuracy(classifier, gt_windows)
+    print(format_table(results))
+    if args.json is not None:
+        print(f"wrote {write_json(results, args.json)}")
+    if args.plots is not None:
+        for path in plot_figures(results, args.plots):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,767 @@
+"""Training a class-conditioned `DanceDecoder` with EDGE's recipe (Tseng et al. 2023, ``EDGE.train_loop``).
+
+x0 prediction under the cosine schedule over 1000 steps (diffusers' ``squaredcos_cap_v2``, EDGE's
+``cosine_beta_schedule``), EDGE's four-term objective (`dpa_edge.losses`), condition dropout 0.25 through a
+random keep mask (EDGE's learned null), Adan (``adan-pytorch``; torch's AdamW as the tested fallback), an
+EMA of the weights, gradient clipping, on `accelerate` (one CPU, one GPU or several with
+``accelerate launch -m dpa_edge.train``; mixed precision only where a GPU is present).
+
+Determinism: the data order of epoch ``e`` is a permutation drawn from a generator seeded by
+``(seed, e)``; the timesteps, noise, keep mask and dropout of step ``s`` come from generators seeded by
+``(seed, s, process)``. The randomness of a step is therefore a function of its index, so a resumed run
+(model, EMA and optimizer state restored from the checkpoint) repeats an uninterrupted one exactly on the CPU.
+
+Layout of an output directory: ``training_state.pt`` (the resumable checkpoint, written atomically),
+``model/`` (the EMA weights as safetensors + config.json, the normaliser, ``classes.json``,
+``training.json``), ``train_log.json`` and ``loss_curve.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager, nullcontext
+from copy import deepcopy
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+from diffusers import DDPMScheduler
+from tqdm.auto import tqdm
+
+from dpa_edge.checkpoint import save_model_with_normalizer
+from dpa_edge.data import (
+    WindowSet,
+    dataset_windows,
+    embedded_windows,
+    feature_windows,
+    load_aist,
+    load_amass,
+    mirror_windows,
+    rotate_heading,
+)
+from dpa_edge.losses import EdgeLosses, edge_loss
+from dpa_edge.model import DanceDecoder
+from dpa_edge.representation import MinMaxNormalizer
+
+__all__ = [
+    "CHECKPOINT_FILE",
+    "DATASETS",
+    "MODEL_SUBDIR",
+    "OPTIMIZERS",
+    "PRESETS",
+    "TrainConfig",
+    "TrainData",
+    "TrainResult",
+    "add_train_arguments",
+    "build_parser",
+    "ema_decay_at",
+    "load_checkpoint",
+    "main",
+    "prepare_data",
+    "preset",
+    "save_checkpoint",
+    "train",
+    "training_step",
+]
+
+OPTIMIZERS = ("adan", "adamw")
+DATASETS = ("embedded", "aist_amass")
+MIXED_PRECISION = ("auto", "no", "fp16", "bf16")
+CHECKPOINT_FILE = "training_state.pt"
+MODEL_SUBDIR = "model"
+LOG_FILE = "train_log.json"
+CURVE_FILE = "loss_curve.png"
+CLASSES_FILE = "classes.json"
+TRAINING_FILE = "training.json"
+LOSS_TERMS = ("total", "simple", "velocity", "fk", "foot")
+_CHECKPOINT_FORMAT = 1
+# Fields that may change when a run is resumed: how long it runs and how often it reports.
+_RESUMABLE_CHANGES = ("epochs", "max_steps", "checkpoint_every", "log_every")
+_STREAM_EPOCH, _STREAM_STEP, _STREAM_DROPOUT = 1, 2, 3
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"`{name}` must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"`{name}` must be one of {list(choices)}, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """Everything that defines a training run; `PRESETS` holds the paper's and the shipped default's.
+
+    Attributes:
+        num_layers, latent_dim, num_heads, ff_size, dropout: the `DanceDecoder` sizes.
+        dataset: one of `DATASETS`: the embedded set, or AIST++ genres + one AMASS class (paths at run time).
+        window, stride: frames per training window and between window starts (30 fps).
+        num_classes: style classes; ``None`` takes them from the data, a number must match it.
+        mirror: add the left/right mirror image of every training window.
+        heading_copies: add this many copies of every window turned by a random heading (seeded).
+        batch_size: windows per optimizer step, over all processes.
+        learning_rate, weight_decay: of the optimizer (EDGE: 4e-4, 0.02).
+        optimizer: one of `OPTIMIZERS`.
+        adan_betas: Adan's three betas (EDGE: 0.02, 0.08, 0.01); AdamW uses torch's defaults.
+        max_grad_norm: gradient clipping norm (0 disables).
+        ema_decay: EMA decay of the weights (EDGE: 0.9999).
+        ema_warmup: use ``min(ema_decay, (1 + s) / (10 + s))`` at step s, so early weights fade quickly.
+        cond_drop_prob: probability that an item trains the unconditional (null) output (EDGE: 0.25).
+        num_train_timesteps: diffusion steps of the cosine schedule (EDGE: 1000).
+        epochs: passes over the training windows; ignored when `max_steps` is set.
+        max_steps: optimizer steps of the run.
+        checkpoint_every: steps between checkpoints (the last step always gets one).
+        log_every: steps averaged into one entry of the loss history.
+        mixed_precision: one of `MIXED_PRECISION`; ``"auto"`` is bf16 (or fp16) on a GPU and off on a CPU.
+        seed: seeds the weights, the augmentation, the data order and every step's randomness.
+    """
+
+    num_layers: int = 4
+    latent_dim: int = 128
+    num_heads: int = 4
+    ff_size: int = 256
+    dropout: float = 0.0
+    dataset: str = "embedded"
+    window: int = 30
+    stride: int = 5
+    num_classes: int | None = None
+    mirror: bool = False
+    heading_copies: int = 0
+    batch_size: int = 64
+    learning_rate: float = 4e-4
+    weight_decay: float = 0.02
+    optimizer: str = "adan"
+    adan_betas: tuple[float, float, float] = (0.02, 0.08, 0.01)
+    max_grad_norm: float = 1.0
+    ema_decay: float = 0.999
+    ema_warmup: bool = True
+    cond_drop_prob: float = 0.25
+    num_train_timesteps: int = 1000
+    epochs: int | None = None
+    max_steps: int | None = 3000
+    checkpoint_every: int = 250
+    log_every: int = 10
+    mixed_precision: str = "auto"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "adan_betas", tuple(float(b) for b in self.adan_betas))
+        for name in ("num_layers", "latent_dim", "num_heads", "ff_size", "window", "stride", "batch_size",
+                     "num_train_timesteps", "checkpoint_every", "log_every"):
+            _check_int(name, getattr(self, name), minimum=1)
+        _check_int("heading_copies", self.heading_copies, minimum=0)
+        for name in ("num_classes", "epochs", "max_steps"):
+            if getattr(self, name) is not None:
+                _check_int(name, getattr(self, name), minimum=1)
+        if self.epochs is None and self.max_steps is None:
+            raise ValueError("one of `epochs` and `max_steps` must be set, got both None")
+        _check_choice("dataset", self.dataset, DATASETS)
+        _check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        _check_choice("mixed_precision", self.mixed_precision, MIXED_PRECISION)
+        for name in ("dropout", "cond_drop_prob", "ema_decay"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"`{name}` must be in [0, 1), got {getattr(self, name)!r}")
+        if len(self.adan_betas) != 3 or not all(0.0 < b <= 1.0 for b in self.adan_betas):
+            raise ValueError(f"`adan_betas` must be three numbers in (0, 1], got {self.adan_betas!r}")
+        if self.learning_rate <= 0 or self.weight_decay < 0 or self.max_grad_norm < 0:
+            raise ValueError(
+                "`learning_rate` must be > 0 and `weight_decay`, `max_grad_norm` >= 0, got "
+                f"{self.learning_rate!r}, {self.weight_decay!r}, {self.max_grad_norm!r}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain JSON-able values."""
+        data = asdict(self)
+        data["adan_betas"] = list(self.adan_betas)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Build a config from `to_dict`'s output; unknown keys are refused with the valid ones."""
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields {unknown}; valid fields: {names}")
+        return cls(**data)
+
+    def to_json(self, path: str | Path) -> Path:
+        """Write the config to a JSON file."""
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> TrainConfig:
+        """Read a config written by `to_json`."""
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def model_kwargs(self, nfeats: int, num_classes: int) -> dict[str, Any]:
+        """The `DanceDecoder` arguments of this config for data with `nfeats` features."""
+        return {
+            "nfeats": nfeats, "seq_len": self.window, "latent_dim": self.latent_dim, "ff_size": self.ff_size,
+            "num_layers": self.num_layers, "num_heads": self.num_heads, "dropout": self.dropout,
+            "cond_feature_dim": None, "num_classes": num_classes,
+        }
+
+    def total_steps(self, num_windows: int) -> int:
+        """Optimizer steps of the run: `max_steps`, else `epochs` full batches per epoch."""
+        if self.max_steps is not None:
+            return self.max_steps
+        return self.epochs * steps_per_epoch(num_windows, self.batch_size)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # The paper's sizes (Sec. 4) with EDGE's optimizer settings (the paper's learning rate was lost).
+    "paper": TrainConfig(
+        num_layers=8, latent_dim=512, num_heads=8, ff_size=1024, dropout=0.1, dataset="aist_amass",
+        window=150, stride=15, num_classes=11, mirror=False, batch_size=512, learning_rate=4e-4,
+        weight_decay=0.02, ema_decay=0.9999, ema_warmup=False, epochs=2000, max_steps=None,
+        checkpoint_every=1000, log_every=50,
+    ),
+    # Small enough to train on a 2-core CPU in under an hour on the embedded set (MODEL_CARD.md says why).
+    "default": TrainConfig(),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    """The named preset config (`PRESETS`)."""
+    if name not in PRESETS:
+        raise ValueError(f"`config` must be one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]
+
+
+def steps_per_epoch(num_windows: int, batch_size: int) -> int:
+    """Full batches per pass over the data (the last partial batch is dropped, at least one batch)."""
+    return max(num_windows // batch_size, 1)
+
+
+# ------------------------------------------------------------------------------------------------ data
+
+
+@dataclass(frozen=True)
+class TrainData:
+    """Normalised training features with their labels, the normaliser and the class names."""
+
+    features: torch.Tensor
+    labels: torch.Tensor
+    normalizer: MinMaxNormalizer
+    classes: tuple[str, ...]
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def load_windows(config: TrainConfig, aist_dir: str | None = None, amass_dir: str | None = None,
+                 split: str = "train") -> WindowSet:
+    """The windows of `config.dataset` for one split (``aist_amass`` needs both folders)."""
+    if config.dataset == "embedded":
+        return embedded_windows(split, window=config.window, stride=config.stride)
+    if aist_dir is None or amass_dir is None:
+        raise ValueError("`dataset` 'aist_amass' needs `aist_dir` and `amass_dir` (--aist-dir, --amass-dir)")
+    clips = load_aist(aist_dir) + load_amass(amass_dir)
+    return dataset_windows(clips, split, window=config.window, stride=config.stride, seed=config.seed)
+
+
+def augment(windows: WindowSet, config: TrainConfig) -> WindowSet:
+    """The windows plus their mirror images (`mirror`) and `heading_copies` randomly turned copies."""
+    parts = [windows] + ([mirror_windows(windows)] if config.mirror else [])
+    generator = torch.Generator().manual_seed(config.seed)
+    base = list(parts)
+    for _ in range(config.heading_copies):
+        for part in base:
+            angles = (torch.rand(len(part), generator=generator, dtype=torch.float64) * 2 * math.pi).float()
+            parts.append(rotate_heading(part, angles))
+    return WindowSet(
+        torch.cat([p.local_rotations for p in parts]), torch.cat([p.root_positions for p in parts]),
+        torch.cat([p.labels for p in parts]), windows.classes, sum((p.clip_names for p in parts), ()),
+    )
+
+
+def prepare_data(windows: WindowSet, config: TrainConfig, normalizer: MinMaxNormalizer | None = None) -> TrainData:
+    """Augment, featurise and normalise training windows; the normaliser is fit on them unless given."""
+    if windows.local_rotations.shape[1] != config.window:
+        raise ValueError(f"`windows` must have {config.window} frames (the config's window), "
+                         f"got {windows.local_rotations.shape[1]}")
+    if config.num_classes is not None and config.num_classes != len(windows.classes):
+        raise ValueError(f"`num_classes` is {config.num_classes} but the data has {len(windows.classes)} classes "
+                         f"{list(windows.classes)}")
+    augmented = augment(windows, config)
+    features = feature_windows(augmented).float()
+    normalizer = MinMaxNormalizer.fit(features) if normalizer is None else normalizer
+    return TrainData(normalizer.normalize(features), augmented.labels.long(), normalizer, tuple(windows.classes),
+                     windows.counts())
+
+
+def _stream_seed(seed: int, stream: int, index: int, process: int = 0) -> int:
+    """A distinct 63-bit seed for (run seed, stream, index, process)."""
+    return (((seed * 1_000_003 + stream) * 2**24 + process) * 2**28 + index) % 2**63
+
+
+def batch_indices(step: int, num_windows: int, config: TrainConfig, process: int = 0,
+                  num_processes: int = 1) -> torch.Tensor:
+    """The share of process `process` of the windows of global batch `step` (epoch-wise seeded permutations)."""
+    per_epoch = steps_per_epoch(num_windows, config.batch_size)
+    epoch, position = divmod(step, per_epoch)
+    generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_EPOCH, epoch))
+    order = torch.randperm(num_windows, generator=generator)
+    size = min(config.batch_size, num_windows)
+    return order[position * size:(position + 1) * size][process::num_processes]
+
+
+# ------------------------------------------------------------------------------------------------ steps
+
+
+def noise_scheduler(config: TrainConfig) -> DDPMScheduler:
+    """The forward process: cosine betas over `num_train_timesteps` (EDGE's schedule), x0 prediction."""
+    return DDPMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule="squaredcos_cap_v2",
+                         prediction_type="sample")
+
+
+def training_step(model: torch.nn.Module, x0: torch.Tensor, labels: torch.Tensor, scheduler: DDPMScheduler,
+                  config: TrainConfig, generator: torch.Generator,
+                  autocast: Callable[[], Any] | None = None) -> EdgeLosses:
+    """EDGE's loss of one batch: noise `x0` (B, L, F) at random timesteps, predict x0, compare.
+
+    Items whose random keep mask is False (probability `cond_drop_prob`) train the learned null.
+    The draws come from `generator` (on the CPU) in a fixed order: timesteps, noise, keep mask.
+    """
+    batch = x0.shape[0]
+    t = torch.randint(0, config.num_train_timesteps, (batch,), generator=generator)
+    noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype)
+    keep = torch.rand(batch, generator=generator) >= config.cond_drop_prob
+    t, noise, keep = t.to(x0.device), noise.to(x0.device), keep.to(x0.device)
+    x_t = scheduler.add_noise(x0, noise, t)
+    with autocast() if autocast is not None else nullcontext():
+        prediction = model(x_t, t, labels, keep_mask=keep)
+    return edge_loss(prediction.float(), x0)
+
+
+def ema_decay_at(config: TrainConfig, step: int) -> float:
+    """The EMA decay applied after optimizer step `step` (0-based), with the optional warm-up."""
+    if not config.ema_warmup:
+        return config.ema_decay
+    return min(config.ema_decay, (1 + step) / (10 + step))
+
+
+@torch.no_grad()
+def update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    """``ema = decay * ema + (1 - decay) * model`` for parameters; buffers are copied."""
+    for averaged, current in zip(ema.parameters(), model.parameters()):
+        averaged.lerp_(current.detach().to(averaged.dtype), 1.0 - decay)
+    for averaged, current in zip(ema.buffers(), model.buffers()):
+        averaged.copy_(current)
+
+
+def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    """Adan with EDGE's betas, or torch's AdamW."""
+    if config.optimizer == "adan":
+        from adan_pytorch import Adan
+
+        return Adan(model.parameters(), lr=config.learning_rate, betas=config.adan_betas,
+                    weight_decay=config.weight_decay)
+    return torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+
+
+def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write a file through `write(handle)` into a temporary file beside it, then `os.replace` it into place.
+
+    A failure at any point leaves the previous file untouched and removes the temporary file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(temporary, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+    return path
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
+    """Save the resumable training state atomically (see `write_atomic`)."""
+    return write_atomic(path, lambda handle: torch.save(state, handle))
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint written by `save_checkpoint` (weights-only unpickling) and check its format."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}; drop --resume to start a new run")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a dpa_edge training checkpoint (format {_CHECKPOINT_FORMAT})")
+    return state
+
+
+def _normalizer_state(normalizer: MinMaxNormalizer) -> dict[str, Any]:
+    return {"scale": normalizer.scale, "offset": normalizer.offset, "data_min": normalizer.data_min,
+            "data_max": normalizer.data_max, "feature_range": list(normalizer.feature_range),
+            "clip": normalizer.clip}
+
+
+def _normalizer_from_state(state: dict[str, Any]) -> MinMaxNormalizer:
+    return MinMaxNormalizer(state["scale"], state["offset"], state["data_min"], state["data_max"],
+                            tuple(state["feature_range"]), state["clip"])
+
+
+def check_resumable(saved: TrainConfig, config: TrainConfig) -> None:
+    """Refuse to resume with a config that differs in anything but the run length and reporting."""
+    changed = [f.name for f in fields(TrainConfig)
+               if f.name not in _RESUMABLE_CHANGES and getattr(saved, f.name) != getattr(config, f.name)]
+    if changed:
+        raise ValueError(f"cannot resume: the config differs from the checkpoint's in {changed} "
+                         f"(only {list(_RESUMABLE_CHANGES)} may change)")
+
+
+def export_model(directory: str | Path, model: DanceDecoder, data: TrainData, config: TrainConfig,
+                 metadata: dict[str, Any]) -> Path:
+    """Write the model directory: safetensors + config.json, normaliser, classes.json, training.json.
+
+    The files go into a temporary sibling directory first, which then replaces `directory`.
+    """
+    directory = Path(directory)
+    staging = directory.with_name(f".{directory.name}.{os.getpid()}.tmp")
+    shutil.rmtree(staging, ignore_errors=True)
+    save_model_with_normalizer(model, data.normalizer, staging)
+    (staging / CLASSES_FILE).write_text(json.dumps(list(data.classes), indent=2) + "\n")
+    training = {"config": config.to_dict(), **metadata}
+    (staging / TRAINING_FILE).write_text(json.dumps(training, indent=2) + "\n")
+    old = directory.with_name(f".{directory.name}.{os.getpid()}.old")
+    if directory.exists():
+        os.replace(directory, old)
+    os.replace(staging, directory)
+    shutil.rmtree(old, ignore_errors=True)
+    return directory
+
+
+# ------------------------------------------------------------------------------------------------ the loop
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What `train` did: the last step, why it stopped, its wall time, the final losses and its files."""
+
+    step: int
+    stop_reason: str
+    elapsed_s: float
+    final_losses: dict[str, float]
+    model_dir: Path
+    log_path: Path
+
+
+@dataclass
+class _Run:
+    """The live objects of a run (private to `train`)."""
+
+    accelerator: Any
+    model: torch.nn.Module
+    ema: DanceDecoder
+    optimizer: torch.optim.Optimizer
+    scheduler: DDPMScheduler
+    data: TrainData
+    config: TrainConfig
+    out: Path
+    step: int = 0
+    elapsed_s: float = 0.0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _resolve_mixed_precision(setting: str) -> str:
+    """`mixed_precision` for accelerate: off on a CPU, bf16 (else fp16) for ``"auto"`` on a GPU."""
+    if not torch.cuda.is_available():
+        if setting in ("fp16", "bf16"):
+            raise ValueError(f"`mixed_precision` {setting!r} needs a GPU; on a CPU use 'no' or 'auto'")
+        return "no"
+    if setting == "auto":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return setting
+
+
+def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str, Any] | None) -> _Run:
+    """Create the accelerator, model, EMA and optimizer, restored from `state` when resuming."""
+    from accelerate import Accelerator
+
+    accelerator = Accelerator(mixed_precision=_resolve_mixed_precision(config.mixed_precision))
+    if config.batch_size % accelerator.num_processes:
+        raise ValueError(f"`batch_size` {config.batch_size} must be divisible by the "
+                         f"{accelerator.num_processes} processes")
+    torch.manual_seed(config.seed)
+    model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], len(data.classes)))
+    ema = deepcopy(model).requires_grad_(False).eval()
+    if state is not None:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+    model, optimizer = accelerator.prepare(model, make_optimizer(model, config))
+    ema.to(accelerator.device)
+    run = _Run(accelerator, model, ema, optimizer, noise_scheduler(config), data, config, out)
+    if state is not None:
+        optimizer.load_state_dict(state["optimizer"])  # after prepare: the state follows the parameters' device
+        run.step, run.elapsed_s, run.history = state["step"], state["elapsed_s"], list(state["history"])
+    return run
+
+
+def _checkpoint_state(run: _Run) -> dict[str, Any]:
+    model = run.accelerator.unwrap_model(run.model)
+    return {
+        "format": _CHECKPOINT_FORMAT, "step": run.step, "elapsed_s": run.elapsed_s,
+        "config": run.config.to_dict(), "classes": list(run.data.classes),
+        "normalizer": _normalizer_state(run.data.normalizer), "history": run.history,
+        "model": model.state_dict(), "ema": run.ema.state_dict(), "optimizer": run.optimizer.state_dict(),
+    }
+
+
+def _one_step(run: _Run) -> EdgeLosses:
+    """Take optimizer step `run.step` (forward, backward, clip, step, EMA) and return its losses."""
+    accelerator, config = run.accelerator, run.config
+    process = accelerator.process_index
+    index = batch_indices(run.step, len(run.data.labels), config, process, accelerator.num_processes)
+    x0 = run.data.features[index].to(accelerator.device)
+    labels = run.data.labels[index].to(accelerator.device)
+    torch.manual_seed(_stream_seed(config.seed, _STREAM_DROPOUT, run.step, process))  # dropout draws
+    generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_STEP, run.step, process))
+    run.model.train()
+    losses = training_step(run.model, x0, labels, run.scheduler, config, generator, accelerator.autocast)
+    accelerator.backward(losses.total)
+    if config.max_grad_norm > 0:
+        accelerator.clip_grad_norm_(run.model.parameters(), config.max_grad_norm)
+    run.optimizer.step()
+    run.optimizer.zero_grad(set_to_none=True)
+    update_ema(run.ema, accelerator.unwrap_model(run.model), ema_decay_at(config, run.step))
+    run.step += 1
+    return losses
+
+
+@contextmanager
+def _stop_on_signals(flag: dict[str, bool]):
+    """Turn SIGTERM and SIGINT into `flag["stop"] = True` for the duration (main thread only)."""
+    def handler(signum, frame):
+        flag["stop"] = True
+
+    previous = {}
+    if _in_main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _loop(run: _Run, total_steps: int, deadline: float | None, quiet: bool) -> str:
+    """Run steps until `total_steps`, the wall-clock `deadline` or a signal; return why it stopped."""
+    config, flag = run.config, {"stop": False}
+    sums, count = torch.zeros(len(LOSS_TERMS)), 0
+    started = time.monotonic() - run.elapsed_s
+    bar = tqdm(total=total_steps, initial=run.step, disable=quiet or not run.accelerator.is_main_process,
+               desc="training", dynamic_ncols=True)
+    reason = "completed"
+    with _stop_on_signals(flag), bar:
+        while run.step < total_steps:
+            losses = _one_step(run)
+            values = torch.stack([getattr(losses, term).detach().float() for term in LOSS_TERMS])
+            sums += run.accelerator.reduce(values, "mean").cpu()
+            count += 1
+            run.elapsed_s = time.monotonic() - started
+            if count == config.log_every or run.step == total_steps:
+                run.history.append({"step": run.step, "elapsed_s": round(run.elapsed_s, 3),
+                                    **{term: float(v) / count for term, v in zip(LOSS_TERMS, sums)}})
+                bar.set_postfix(loss=f"{run.history[-1]['total']:.4f}")
+                sums, count = torch.zeros(len(LOSS_TERMS)), 0
+            bar.update(1)
+            if run.step % config.checkpoint_every == 0:
+                _save(run)
+            timed_out = deadline is not None and time.monotonic() >= deadline
+            if run.step < total_steps and (flag["stop"] or timed_out):
+                reason = "signal" if flag["stop"] else "time_limit"
+                break
+    return reason
+
+
+def _save(run: _Run) -> None:
+    run.accelerator.wait_for_everyone()
+    if run.accelerator.is_main_process:
+        save_checkpoint(run.out / CHECKPOINT_FILE, _checkpoint_state(run))
+
+
+def final_losses(history: Sequence[dict[str, float]], last: int = 10) -> dict[str, float]:
+    """Mean of each loss term over the last `last` history entries (empty before any step)."""
+    tail = list(history)[-last:]
+    return {term: sum(h[term] for h in tail) / len(tail) for term in LOSS_TERMS} if tail else {}
+
+
+def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = None, resume: bool = False,
+          max_minutes: float | None = None, quiet: bool = False, aist_dir: str | None = None,
+          amass_dir: str | None = None, command: str | None = None) -> TrainResult:
+    """Train (or resume) a class-conditioned `DanceDecoder` and export its EMA weights to `out`/model.
+
+    Args:
+        config: the run's settings.
+        out: the output directory (see the module docstring for its layout).
+        windows: training windows; default `config.dataset`'s training split.
+        resume: continue from `out`/training_state.pt (its model, EMA, optimizer and step).
+        max_minutes: stop after this much wall time (this session), with a checkpoint and an export.
+        quiet: no progress bar.
+        aist_dir: AIST++ motions folder of the ``aist_amass`` data set.
+        amass_dir: AMASS folder of the ``aist_amass`` data set.
+        command: the command line to record in the model's training.json.
+
+    Returns:
+        A `TrainResult`. SIGTERM / SIGINT also stop the run cleanly, with a checkpoint and an export.
+    """
+    out = Path(out)
+    checkpoint_path = out / CHECKPOINT_FILE
+    state = load_checkpoint(checkpoint_path) if resume else None
+    if state is None and checkpoint_path.exists():
+        raise ValueError(f"{out} already holds a run ({CHECKPOINT_FILE}); pass --resume or choose another --out")
+    windows = load_windows(config, aist_dir, amass_dir) if windows is None else windows
+    normalizer = _normalizer_from_state(state["normalizer"]) if state is not None else None
+    data = prepare_data(windows, config, normalizer)
+    config = replace(config, num_classes=len(data.classes))
+    if state is not None:
+        check_resumable(TrainConfig.from_dict(state["config"]), config)
+    run = _build_run(config, data, out, state)
+    total = config.total_steps(len(data.labels))
+    deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
+    start_step, session_start = run.step, time.monotonic()
+    reason = _loop(run, total, deadline, quiet) if run.step < total else "completed"
+    session_s = time.monotonic() - session_start
+    if run.step > start_step and run.step % config.checkpoint_every:
+        _save(run)
+    metadata = _metadata(run, reason, total, run.step - start_step, session_s, command)
+    result = TrainResult(run.step, reason, run.elapsed_s, metadata["final_losses"], out / MODEL_SUBDIR,
+                         out / LOG_FILE)
+    if run.accelerator.is_main_process:
+        export_model(out / MODEL_SUBDIR, run.ema, data, config, metadata)
+        (out / LOG_FILE).write_text(json.dumps({**metadata, "config": config.to_dict(),
+                                                "history": run.history}, indent=2) + "\n")
+        plot_losses(run.history, out / CURVE_FILE)
+    return result
+
+
+def _metadata(run: _Run, reason: str, total: int, session_steps: int, session_s: float,
+              command: str | None) -> dict[str, Any]:
+    """The training facts recorded beside the model and in the JSON log."""
+    return {
+        "steps": run.step, "planned_steps": total, "stop_reason": reason, "wall_time_s": round(run.elapsed_s, 1),
+        "final_losses": final_losses(run.history), "train_windows_augmented": len(run.data.labels),
+        "class_counts": run.data.counts, "classes": list(run.data.classes),
+        "epochs": round(run.step / steps_per_epoch(len(run.data.labels), run.config.batch_size), 2),
+        "session_steps_per_s": round(session_steps / session_s, 3) if session_s > 0 else None,
+        "device": str(run.accelerator.device), "num_processes": run.accelerator.num_processes,
+        "mixed_precision": run.accelerator.mixed_precision, "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__, "command": command,
+    }
+
+
+def plot_losses(history: Sequence[dict[str, float]], path: str | Path) -> Path | None:
+    """Plot every loss term against the step (log scale) to a PNG; nothing without history."""
+    if not history:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    steps = [h["step"] for h in history]
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for term in LOSS_TERMS:
+        axis.plot(steps, [max(h[term], 1e-8) for h in history], label=term, linewidth=1.5 if term == "total" else 1)
+    axis.set(xlabel="optimizer step", ylabel="loss (weighted)", yscale="log", title="EDGE objective")
+    axis.legend()
+    figure.tight_layout()
+    path = Path(path)
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ command line
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the training options to `parser` (shared with the ``dpa-motion train`` command)."""
+    parser.add_argument("--config", default="default", help=f"a preset: {', '.join(sorted(PRESETS))}")
+    parser.add_argument("--config-file", help="a TrainConfig JSON file instead of a preset")
+    parser.add_argument("--out", required=True, help="output directory (checkpoint, model, log, loss curve)")
+    parser.add_argument("--steps", type=int, help="optimizer steps (overrides the config's max_steps)")
+    parser.add_argument("--max-minutes", type=float, help="stop after this many minutes, saving everything")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--seed", type=int, help="override the config's seed")
+    parser.add_argument("--batch-size", type=int, help="override the config's batch size")
+    parser.add_argument("--lr", type=float, help="override the config's learning rate")
+    parser.add_argument("--optimizer", choices=OPTIMIZERS, help="override the config's optimizer")
+    parser.add_argument("--ema-decay", type=float, help="override the config's EMA decay")
+    parser.add_argument("--checkpoint-every", type=int, help="override the config's checkpoint interval")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
+    parser.add_argument("--aist-dir", help="AIST++ motions folder (dataset aist_amass)")
+    parser.add_argument("--amass-dir", help="AMASS folder (dataset aist_amass)")
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m dpa_edge.train`` argument parser."""
+    parser = argparse.ArgumentParser(prog="python -m dpa_edge.train", description=__doc__.split("\n")[0])
+    return add_train_arguments(parser)
+
+
+_OVERRIDES = {"steps": "max_steps", "seed": "seed", "batch_size": "batch_size", "lr": "learning_rate",
+              "optimizer": "optimizer", "ema_decay": "ema_decay", "checkpoint_every": "checkpoint_every"}
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The preset or config file of `args` with its command-line overrides applied."""
+    config = TrainConfig.from_json(args.config_file) if args.config_file else preset(args.config)
+    changes = {name: getattr(args, option) for option, name in _OVERRIDES.items()
+               if getattr(args, option) is not None}
+    return replace(config, **changes)
+
+
+def run_from_args(args: argparse.Namespace, command: str | None = None) -> int:
+    """Train as the parsed `args` say; print the outcome; return the exit status."""
+    try:
+        config = config_from_args(args)
+        if args.threads is not None:
+            torch.set_num_threads(args.threads)
+        result = train(config, args.out, resume=args.resume, max_minutes=args.max_minutes, quiet=args.quiet,
+                       aist_dir=args.aist_dir, amass_dir=args.amass_dir, command=command)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    losses = ", ".join(f"{k} {v:.4f}" for k, v in result.final_losses.items())
+    print(f"{result.stop_reason} at step {result.step} after {result.elapsed_s / 60:.1f} min; {losses}")
+    print(f"model: {result.model_dir}; log: {result.log_path}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m dpa_edge.train``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    return run_from_args(args, command="python -m dpa_edge.train " + " ".join(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""Validation sweep of M-DPA's own knobs (lam, energy_weighting, trust_region, init) on the training split.
+
+Fairness rules (evaluation issue): the ground truth is the *training* split, the sequence seeds start at
+`SWEEP_SEED` (the evaluation uses 0..N/K), every setting and baseline shares one guidance scale (EDGE's 2),
+sampler, stitching and seeds, and only M-DPA's knobs change. A setting is admissible only when its transition
+stays gradual: the mean target-probability curve rises (10% -> 90%) over at least half the frames of the
+linear schedule's and is monotone within the tolerance; among admissible settings the one with the lowest
+mean of FID_k and FID_m relative to Linear wins.
+
+    python benchmarks/sweep_mdpa.py --num-clips 100 --classifier benchmarks/results/classifier
+
+writes ``benchmarks/results/sweep_mdpa.json`` and ``benchmarks/results/sweep_mdpa.md`` (``torchrun
+--nproc_per_node P benchmarks/sweep_mdpa.py ...`` shards the generation over P CPU processes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from dpa_edge import evaluate
+from dpa_edge.data import embedded_windows
+
+SWEEP_SEED = 1_000_000
+BASELINES = ("linear",)
+BASE = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
+# ``default`` is ControlEnergyGuidance's own defaults; one knob at a time around it, plus trust=none (the global
+# minimiser, which DESIGN.md predicts to collapse the transition).
+SETTINGS = {
+    "default": BASE,
+    "lam=0.1": {**BASE, "lam": 0.1},
+    "lam=10": {**BASE, "lam": 10.0},
+    "weighting=none": {**BASE, "energy_weighting": "none"},
+    "weighting=kl": {**BASE, "energy_weighting": "kl"},
+    "trust=0.1": {**BASE, "trust_region": 0.1},
+    "trust=0.4": {**BASE, "trust_region": 0.4},
+    "trust=none": {**BASE, "trust_region": None},
+    "init=constant": {**BASE, "init": "constant"},
+}
+KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_prob_start", "target_prob_end",
+        "rise_frames", "rise_frames_median", "rise_pairs", "per_pair", "max_drop", "monotone", "transition_rate",
+        "seam_percentile", "seam_ratio", "energy_total", "overlap_cost_total", "weights_per_step", "curve")
+
+
+def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict) -> dict:
+    config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa)
+    results = evaluate.compare(*bundle, windows, classifier, config)
+    return {m: {k: s[k] for k in KEPT} for m, s in results["methods"].items()}
+
+
+def _relative_fid(scores: dict, linear: dict) -> float:
+    return 0.5 * (scores["fid_k"] / linear["fid_k"] + scores["fid_m"] / linear["fid_m"])
+
+
+def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict | None:
+    """Every setting of `names` against the baselines; None on processes other than the main one."""
+    start = time.perf_counter()
+    baselines = _run(bundle, windows, classifier, num_clips, BASELINES, BASE)
+    runs = {name: _run(bundle, windows, classifier, num_clips, ("mdpa",), SETTINGS[name]) for name in names}
+    if not evaluate.process_state().is_main_process:
+        return None
+    linear = baselines["linear"]
+    settings = {}
+    for name in names:
+        scores = runs[name]["mdpa"]
+        scores.update(evaluate.gradualness(scores, linear))
+        scores["admissible"] = scores["gradual"]
+        scores["relative_fid"] = _relative_fid(scores, linear)
+        settings[name] = {"mdpa": SETTINGS[name], **scores}
+        print(f"{name:>16}: FID_k {scores['fid_k']:.4g} FID_m {scores['fid_m']:.4g} rise {scores['rise_frames']} "
+              f"drop {scores['max_drop']:.3g} admissible {scores['admissible']}", flush=True)
+    admissible = {n: s for n, s in settings.items() if s["admissible"]}
+    chosen = min(admissible, key=lambda n: admissible[n]["relative_fid"]) if admissible else None
+    config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
+              "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start,
+              "rule": "admissible = monotone mean curve (drop <= 0.1) and rise >= 0.5 x linear's over the pairs "
+                      "where both rise (evaluate.gradualness); "
+                      "chosen = lowest mean of FID_k/FID_k(linear) and FID_m/FID_m(linear)"}
+    return {"config": config, "baselines": baselines, "settings": settings, "chosen": chosen,
+            "chosen_mdpa": SETTINGS[chosen] if chosen else None}
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def write_markdown(result: dict, path: Path) -> Path:
+    config = result["config"]
+    lines = ["# M-DPA validation sweep (training split)", "",
+             f"{config['num_clips']} clips per setting, K = {config['num_segments']}, seeds from {config['seed']}, "
+             f"GT = training split, guidance scale {config['guidance_scale']} for all; "
+             f"{config['seconds']:.0f} s. Rule: {config['rule']}.", "",
+             "| setting | FID_k | FID_m | Div_k | Div_m | P_tgt(T) | rise | rise/lin | drop | seam pct | admissible "
+             "| rel. FID |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = {**{f"({m})": s for m, s in result["baselines"].items()}, **result["settings"]}
+    for name, s in rows.items():
+        cells = [s["fid_k"], s["fid_m"], s["div_k"], s["div_m"], s["target_prob_end"], s["rise_frames"],
+                 s.get("rise_ratio"), s["max_drop"], s["seam_percentile"], s.get("admissible"), s.get("relative_fid")]
+        lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
+    lines += ["", f"Chosen: **{result['chosen']}** = `{result['chosen_mdpa']}`.", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--num-clips", type=int, default=100)
+    parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
+    parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    bundle = evaluate.load_model(args.model)
+    windows = embedded_windows("train", window=bundle[0].config.seq_len)
+    classifier = evaluate.load_classifier(args.classifier, windows)
+    result = sweep(bundle, windows, classifier, args.num_clips, args.settings)
+    if result is None:
+        return 0
+    args.out.mkdir(parents=True, exist_ok=True)
+    evaluate.write_json(result, args.out / "sweep_mdpa.json")
+    print(write_markdown(result, args.out / "sweep_mdpa.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

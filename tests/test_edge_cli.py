@@ -1,0 +1,146 @@
+"""`dpa-motion` through its `main` (in process) and once through the installed entry point."""
+
+import shutil
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_edge_export import CLASSES, make_tiny_model_dir
+
+from dpa_edge import cli
+from dpa_edge.export import SUPPORTED_EXTENSIONS
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    return make_tiny_model_dir(tmp_path_factory.mktemp("model"))
+
+
+def run(capsys, *argv):
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def transition_args(model_dir, out, **overrides):
+    options = {"--source": "everyday", "--target": "dance", "--segments": 2, "--steps": 2, "--model": model_dir,
+               "--out": out, **overrides}
+    return ["transition", "--quiet", *[str(x) for item in options.items() for x in item]]
+
+
+def test_classes_prints_one_name_per_line(capsys, model_dir):
+    code, out, _ = run(capsys, "classes", "--model", model_dir)
+    assert code == 0
+    assert out.splitlines() == CLASSES
+
+
+def test_entry_point_is_installed(model_dir):
+    script = Path(sys.executable).with_name("dpa-motion")
+    command = [str(script)] if script.exists() else [shutil.which("dpa-motion")]
+    done = subprocess.run([*command, "classes", "--model", str(model_dir)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == CLASSES
+
+
+def test_transition_writes_the_file(capsys, model_dir, tmp_path):
+    out = tmp_path / "sub" / "t.npz"
+    code, _, err = run(capsys, *transition_args(model_dir, out, **{"--method": "sine"}))
+    assert code == 0, err
+    data = np.load(out)
+    assert str(data["method"]) == "sine" and data["weights"].shape == (2, 2)
+    assert [p.name for p in out.parent.iterdir()] == ["t.npz"]  # no temporary left
+
+
+def test_mp4_without_ffmpeg_falls_back_to_gif_and_says_so(capsys, model_dir, tmp_path, monkeypatch):
+    monkeypatch.setattr(cli, "mp4_available", lambda: False)
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.mp4"))
+    assert code == 0, err
+    assert "writing a GIF instead" in err
+    assert [p.name for p in tmp_path.iterdir()] == ["t.gif"]
+
+
+BAD_INPUTS = {
+    "unknown class": ({"--target": "tango"}, ["unknown class 'tango'", "everyday, dance, martial"]),
+    "one segment": ({"--segments": 1}, ["--segments must be at least 2"]),
+    "zero steps": ({"--steps": 0}, ["--steps must be at least 1"]),
+    "unknown method": ({"--method": "cubic"}, ["unknown method 'cubic'", "mdpa, mdpa-adam, linear, sigmoid, sine"]),
+    "unknown extension": ({"--out": "OUT/t.fbx"}, ["unsupported output file", ", ".join(SUPPORTED_EXTENSIONS)]),
+    "missing model": ({"--model": "MISSING"}, ["model directory", "does not exist"]),
+    "corrupt model": ({"--model": "CORRUPT"}, ["CORRUPT", "corrupt or incomplete", "config.json"]),
+    "incomplete model": ({"--model": "EMPTY"}, ["EMPTY", "is not a dpa_edge model directory", "config.json"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_input_fails_with_a_message_and_no_file(capsys, model_dir, tmp_path, case):
+    overrides, messages = BAD_INPUTS[case]
+    corrupt = tmp_path / "CORRUPT"
+    shutil.copytree(model_dir, corrupt)
+    (corrupt / "config.json").write_text("{not json")
+    (tmp_path / "EMPTY").mkdir()
+    out_dir = tmp_path / "OUT"
+    out_dir.mkdir()
+    resolved = {k: str(v).replace("OUT", str(out_dir)).replace("MISSING", str(tmp_path / "nope"))
+                .replace("CORRUPT", str(corrupt)).replace("EMPTY", str(tmp_path / "EMPTY"))
+                for k, v in overrides.items()}  # fmt: skip
+    code, out, err = run(capsys, *transition_args(model_dir, out_dir / "t.npz", **resolved))
+    assert code != 0
+    assert "Traceback" not in err and err.startswith("dpa-motion: error: ")
+    for message in messages:
+        assert message in err
+    assert list(out_dir.iterdir()) == []
+
+
+def test_classes_with_a_missing_model_names_it(capsys, tmp_path):
+    code, _, err = run(capsys, "classes", "--model", tmp_path / "nope")
+    assert code == 2 and str(tmp_path / "nope") in err
+
+
+def test_malformed_option_returns_argparse_code(capsys, model_dir, tmp_path):
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.npz", **{"--steps": "many"}))
+    assert code == 2 and "invalid int value" in err
+
+
+def test_delegated_subcommands_get_their_arguments(capsys, monkeypatch):
+    seen = []
+    fake = types.ModuleType("fake_train")
+    fake.main = lambda argv: seen.append(argv) or 0
+    monkeypatch.setitem(sys.modules, "fake_train", fake)
+    monkeypatch.setitem(cli.DELEGATED, "train", "fake_train")
+    code, _, _ = run(capsys, "train", "--steps", "3")
+    assert code == 0 and seen == [["--steps", "3"]]
+
+
+def test_a_missing_delegated_module_is_reported(capsys, monkeypatch):
+    monkeypatch.setitem(cli.DELEGATED, "compare", "dpa_edge.not_a_module")
+    code, _, err = run(capsys, "compare")
+    assert code == 2 and "`dpa-motion compare` is not available" in err and "Traceback" not in err
+
+
+def test_demo_quick_writes_every_file(capsys, model_dir, tmp_path):
+    out = tmp_path / "demo"
+    code, stdout, err = run(capsys, "demo", "--quick", "--quiet", "--model", model_dir, "--out", out)
+    assert code == 0, err
+    names = {p.name for p in out.iterdir()}
+    video = "transition.mp4" if cli.mp4_available() else "transition.gif"
+    expected = {video, "frame_strip.png", "weights.png", "energy.png"}
+    expected |= {f"everyday_to_dance_{m}{e}" for m in ("mdpa", "sine") for e in (".npz", ".bvh", ".pkl")}
+    assert names == expected
+    assert "M-DPA" in stdout and "Sine" in stdout and "objective" in stdout and str(out.resolve()) in stdout
+
+
+def test_a_missing_default_model_says_what_to_do(capsys, monkeypatch, tmp_path):
+    monkeypatch.setattr(cli, "DEFAULT_MODEL_DIR", tmp_path / "default")
+    code, _, err = run(capsys, "classes")
+    assert code == 2 and "the shipped model is missing" in err and "--model DIR" in err
+
+
+def test_help_lists_every_subcommand(capsys):
+    code, out, _ = run(capsys, "--help")
+    assert code == 0
+    for command in ("classes", "transition", "compare", "train", "demo"):
+        assert command in out
