@@ -21,3 +21,12 @@ def ddim():
 def gaussian_model(scheduler, L=12, D=3, prediction_type="sample"):
     means = torch.tensor([[-1.0, 0.5, 0.0], [1.0, -0.5, 0.3], [0.0, 1.0, -1.0]])[:, :D]
     return GaussianClassModel(means, L, prediction_type=prediction_type, alphas_cumprod=scheduler.alphas_cumprod)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """Tiny ops on a shared, loaded CPU run far faster on one thread than on several."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -22,13 +22,7 @@ from dpa_edge.rotations import axis_angle_to_matrix
 FRAMES, JOINTS = 12, 22
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny ops on a shared, loaded CPU run far faster on one thread than on several."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def toy_windows(per_class: int = 24, seed: int = 0) -> WindowSet:

@@ -18,13 +18,7 @@ from dpa_guidance import assemble_segments, slice_windows
 L, CLASSES = 8, ("everyday", "dance", "jump")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny ops on a shared, loaded CPU run far faster on one thread than on several."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_assembly_and_reslicing_conserve_frames():
