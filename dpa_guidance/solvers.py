@@ -4,7 +4,8 @@ Both keep hard pins fixed and stay in ``bounds``. ``solve_exact`` minimises J ov
 with the trust region ``|w - w_init| <= r`` (DESIGN.md section 2): J is a convex quadratic
 (:meth:`dpa_guidance.energy.MixingProblem.quadratic`), so this is a small K x K bounded QP, solved
 batched by projected Newton iterations (Bertsekas 1982, "Projected Newton methods for optimization
-problems with simple constraints") until the KKT conditions hold. No model call, no autograd.
+problems with simple constraints") until the KKT conditions hold; Q is tridiagonal, so each Newton
+system is solved in O(K). No model call, no autograd.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import numpy as np
 import torch
 
 from .energy import MixingProblem, ramp_weights
@@ -19,17 +21,21 @@ from .energy import MixingProblem, ramp_weights
 ARMIJO_FRACTION = 1e-4
 KKT_TOLERANCE = 1e-10  # in units of w: |gradient_i| / Q_ii on free coordinates
 _RIDGE = 1e-12  # relative proximal ridge for a singular Q (moves the optimum by ~1e-12)
-_LINE_SEARCH = 0.5 ** torch.arange(0, 48, dtype=torch.float64)
+_LINE_SEARCH = 0.5 ** np.arange(0, 48)
 
 
 def box_qp(
     Q: torch.Tensor, q: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor, x0: torch.Tensor,
     max_iter: int | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Minimise ``x^T Q x + 2 q^T x`` over ``lower <= x <= upper``, batched and in float64.
+    """Minimise ``x^T Q x + 2 q^T x`` over ``lower <= x <= upper`` for tridiagonal Q, batched, in float64.
+
+    The mixing problem's Q couples only consecutive segments, so every Newton system is tridiagonal and
+    solved by the Thomas algorithm; the iterations run in NumPy, whose per-call overhead on arrays this
+    small is a fraction of torch's (a K x K system per batch element is all there is).
 
     Args:
-        Q: (B, n, n) symmetric positive semi-definite.
+        Q: (B, n, n) symmetric positive semi-definite and tridiagonal.
         q: (B, n).
         lower: (B, n) lower bounds; ``lower == upper`` fixes a coordinate.
         upper: (B, n) upper bounds.
@@ -37,71 +43,102 @@ def box_qp(
         max_iter: iteration cap, default ``4 n + 20``.
 
     Returns:
-        The minimiser (B, n) and ``{"iterations": (B,), "kkt_residual": (B,)}``.
+        The minimiser (B, n) and ``{"iterations": (B,), "kkt_residual": (B,)}``, on ``q``'s device.
     """
+    if Q.dim() != 3 or Q.shape[1] != Q.shape[2] or Q.shape[:2] != q.shape:
+        raise ValueError(f"`Q` must be (B, n, n) and `q` (B, n), got {tuple(Q.shape)} and {tuple(q.shape)}.")
+    Qn, qn, lo, hi, start = (t.detach().cpu().to(torch.float64).numpy() for t in (Q, q, lower, upper, x0))
+    diag, off = np.diagonal(Qn, 0, 1, 2), np.diagonal(Qn, 1, 1, 2)
+    if np.triu(Qn, 2).any() or np.tril(Qn, -2).any() or not np.array_equal(off, np.diagonal(Qn, -1, 1, 2)):
+        raise ValueError("`Q` must be symmetric tridiagonal (the mixing problem couples consecutive segments only).")
+    x, iterations, residual = _box_qp_tridiagonal(diag, off, qn, lo, hi, start, max_iter=max_iter)
+    like = dict(dtype=torch.float64, device=q.device)
+    info = {"iterations": torch.as_tensor(iterations, device=q.device),
+            "kkt_residual": torch.as_tensor(residual, **like)}
+    return torch.as_tensor(x, **like), info
+
+
+def _box_qp_tridiagonal(diag, off, q, lower, upper, x0, max_iter=None):
+    """Projected Newton (Bertsekas 1982) on NumPy arrays: diag (B, n), off (B, n-1), the rest (B, n)."""
     B, n = q.shape
     fixed = lower >= upper
-    x = torch.minimum(torch.maximum(x0, lower), upper)
+    x = np.minimum(np.maximum(x0, lower), upper)
     # A proximal ridge toward the start makes Q positive definite; flat directions stay where they start.
-    diag = Q.diagonal(dim1=-2, dim2=-1)
-    ridge = _RIDGE * diag.abs().amax(-1).clamp_min(torch.finfo(Q.dtype).tiny)
-    Q = Q + torch.diag_embed(ridge[:, None].expand(B, n))
+    ridge = _RIDGE * np.maximum(np.abs(diag).max(-1), np.finfo(np.float64).tiny)
+    diag = diag + ridge[:, None]
     q = q - ridge[:, None] * x
-    diag = Q.diagonal(dim1=-2, dim2=-1)
-    iterations = torch.zeros(B, dtype=torch.long, device=Q.device)
+    iterations = np.zeros(B, dtype=np.int64)
     for _ in range(max_iter or 4 * n + 20):
-        g = torch.baddbmm(q.unsqueeze(-1), Q, x.unsqueeze(-1)).squeeze(-1)  # half the gradient
+        g = _tridiagonal_matvec(diag, off, x) + q  # half the gradient
         residual = _kkt_residual(x, g, diag, lower, upper, fixed)
         active = residual > KKT_TOLERANCE
         if not active.any():
-            break
+            return x, iterations, residual
         iterations += active
-        direction = _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual)
-        x = torch.where(active[:, None], _arc_search(Q, g, x, direction, lower, upper), x)
-    else:
-        g = torch.baddbmm(q.unsqueeze(-1), Q, x.unsqueeze(-1)).squeeze(-1)
-        residual = _kkt_residual(x, g, diag, lower, upper, fixed)
-        if (residual > 1e3 * KKT_TOLERANCE).any():
-            warnings.warn(f"box_qp stopped before the KKT conditions held (residual {residual.max():.2e}).",
-                          RuntimeWarning, stacklevel=2)
-    return x, {"iterations": iterations, "kkt_residual": residual}
+        # eps-binding set: near a bound with the gradient pushing out; Newton step on the rest
+        eps = np.minimum(residual, 1e-3)[:, None] * (upper - lower)
+        binding = fixed | ((x <= lower + eps) & (g > 0)) | ((x >= upper - eps) & (g < 0))
+        coupling = np.where(binding[:, :-1] | binding[:, 1:], 0.0, off)
+        direction = _tridiagonal_solve(diag, coupling, np.where(fixed, 0.0, -g))
+        x = np.where(active[:, None], _arc_search(diag, off, g, x, direction, lower, upper), x)
+    g = _tridiagonal_matvec(diag, off, x) + q
+    residual = _kkt_residual(x, g, diag, lower, upper, fixed)
+    if (residual > 1e3 * KKT_TOLERANCE).any():
+        warnings.warn(f"box_qp stopped before the KKT conditions held (residual {residual.max():.2e}).",
+                      RuntimeWarning, stacklevel=3)
+    return x, iterations, residual
 
 
-def _kkt_residual(x, g, diag, lower, upper, fixed) -> torch.Tensor:
+def _tridiagonal_matvec(diag, off, x):
+    """``Q x`` for symmetric tridiagonal Q given by its diagonal and first off-diagonal."""
+    y = diag * x
+    y[:, :-1] += off * x[:, 1:]
+    y[:, 1:] += off * x[:, :-1]
+    return y
+
+
+def _tridiagonal_quadratic(diag, off, v):
+    """``v^T Q v`` over the last axis of v (..., n); diag and off broadcast against it."""
+    return (diag * v * v).sum(-1) + 2 * (off * v[..., :-1] * v[..., 1:]).sum(-1)
+
+
+def _tridiagonal_solve(diag, off, rhs):
+    """Thomas algorithm for symmetric positive definite tridiagonal systems, batched over the rows."""
+    d, e, r = diag.T.copy(), off.T, rhs.T.copy()  # (n, B): one contiguous row per unknown
+    for i in range(1, d.shape[0]):
+        m = e[i - 1] / d[i - 1]
+        d[i] -= m * e[i - 1]
+        r[i] -= m * r[i - 1]
+    x = np.empty_like(r)
+    x[-1] = r[-1] / d[-1]
+    for i in range(d.shape[0] - 2, -1, -1):
+        x[i] = (r[i] - e[i] * x[i + 1]) / d[i]
+    return x.T
+
+
+def _kkt_residual(x, g, diag, lower, upper, fixed):
     """Largest KKT violation per batch element, as a Newton step length ``|g_i| / Q_ii``."""
-    violation = torch.where(x <= lower, (-g).clamp_min(0), torch.where(x >= upper, g.clamp_min(0), g.abs()))
-    return torch.where(fixed, 0.0, violation / diag).amax(-1)
+    violation = np.where(x <= lower, np.maximum(-g, 0), np.where(x >= upper, np.maximum(g, 0), np.abs(g)))
+    return np.where(fixed, 0.0, violation / diag).max(-1)
 
 
-def _projected_newton_direction(Q, g, diag, x, lower, upper, fixed, residual) -> torch.Tensor:
-    """Newton step on the free coordinates, scaled gradient step on the binding ones (eps-binding set)."""
-    eps = residual.clamp_max(1e-3)[:, None] * (upper - lower)
-    binding = fixed | ((x <= lower + eps) & (g > 0)) | ((x >= upper - eps) & (g < 0))
-    free = ~binding
-    both_free = free[:, :, None] & free[:, None, :]
-    system = torch.where(both_free, Q, 0.0) + torch.diag_embed(torch.where(binding, diag, 0.0))
-    chol, _ = torch.linalg.cholesky_ex(system)  # SPD: a principal block of Q plus a positive diagonal
-    rhs = torch.where(fixed, 0.0, -g).unsqueeze(-1)
-    return torch.cholesky_solve(rhs, chol).squeeze(-1)
-
-
-def _arc_search(Q, g, x, direction, lower, upper) -> torch.Tensor:
+def _arc_search(diag, off, g, x, direction, lower, upper):
     """Armijo backtracking along the projection arc ``clip(x + alpha d)``: the full step first, then halvings."""
+
     def armijo(alpha):
-        trial = torch.minimum(torch.maximum(x.unsqueeze(-2) + alpha * direction.unsqueeze(-2), lower.unsqueeze(-2)),
-                              upper.unsqueeze(-2))  # (B, S, n)
-        delta = trial - x.unsqueeze(-2)
-        linear = -2 * (delta * g.unsqueeze(-2)).sum(-1)  # predicted decrease
-        decrease = linear - (torch.matmul(delta, Q) * delta).sum(-1)  # exact decrease of a quadratic
+        trial = np.minimum(np.maximum(x[:, None] + alpha[None, :, None] * direction[:, None], lower[:, None]),
+                           upper[:, None])  # (B, S, n)
+        delta = trial - x[:, None]
+        linear = -2 * (delta * g[:, None]).sum(-1)  # predicted decrease
+        decrease = linear - _tridiagonal_quadratic(diag[:, None], off[:, None], delta)  # exact for a quadratic
         return trial, (decrease >= ARMIJO_FRACTION * linear) & (linear > 0)
 
-    trial, accept = armijo(torch.ones(1, 1, dtype=x.dtype, device=x.device))
+    trial, accept = armijo(np.ones(1))
     if accept.all():
         return trial[:, 0]
-    trials, accepts = armijo(_LINE_SEARCH.to(x.device)[:, None])
-    first = accepts.int().argmax(-1)
-    chosen = trials[torch.arange(x.shape[0], device=x.device), first]
-    return torch.where(accepts.any(-1)[:, None], chosen, x)
+    trials, accepts = armijo(_LINE_SEARCH)
+    chosen = trials[np.arange(x.shape[0]), accepts.argmax(-1)]
+    return np.where(accepts.any(-1)[:, None], chosen, x)
 
 
 def initial_weights(problem: MixingProblem, init: torch.Tensor | None = None, bounds=(0.0, 1.0)) -> torch.Tensor:

@@ -143,6 +143,13 @@ def test_box_qp_handles_singular_and_fixed_coordinates():
     torch.testing.assert_close(x, torch.tensor([[1.0, 0.0, 0.7]], dtype=torch.float64))
 
 
+def test_box_qp_refuses_a_non_tridiagonal_matrix():
+    Q = torch.ones(1, 3, 3, dtype=torch.float64)
+    bounds = torch.zeros(1, 3, dtype=torch.float64), torch.ones(1, 3, dtype=torch.float64)
+    with pytest.raises(ValueError, match="tridiagonal"):
+        box_qp(Q, torch.zeros(1, 3, dtype=torch.float64), *bounds, torch.zeros(1, 3, dtype=torch.float64))
+
+
 def test_solvers_refuse_bad_settings():
     p = problem()
     with pytest.raises(ValueError, match="bounds"):
