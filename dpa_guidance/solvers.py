@@ -5,7 +5,7 @@ with the trust region ``|w - w_init| <= r`` (DESIGN.md section 2): J is a convex
 (:meth:`dpa_guidance.energy.MixingProblem.quadratic`), so this is a small K x K bounded QP, solved
 batched by projected Newton iterations (Bertsekas 1982, "Projected Newton methods for optimization
 problems with simple constraints") until the KKT conditions hold; Q is tridiagonal, so each Newton
-system is solved in O(K). No model call, no autograd.
+system is solved in O(B K). No model call, no autograd.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 import torch
+from scipy.linalg import lapack
 
 from .energy import MixingProblem, ramp_weights
 
@@ -30,9 +31,9 @@ def box_qp(
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Minimise ``x^T Q x + 2 q^T x`` over ``lower <= x <= upper`` for tridiagonal Q, batched, in float64.
 
-    The mixing problem's Q couples only consecutive segments, so every Newton system is tridiagonal and
-    solved by the Thomas algorithm; the iterations run in NumPy, whose per-call overhead on arrays this
-    small is a fraction of torch's (a K x K system per batch element is all there is).
+    The mixing problem's Q couples only consecutive segments, so every Newton system is tridiagonal: the
+    whole batch is one block-diagonal tridiagonal solve (LAPACK ``gtsv``). The iterations run in NumPy,
+    whose per-call overhead on arrays this small is a fraction of torch's.
 
     Args:
         Q: (B, n, n) symmetric positive semi-definite and tridiagonal.
@@ -103,17 +104,15 @@ def _tridiagonal_quadratic(diag, off, v):
 
 
 def _tridiagonal_solve(diag, off, rhs):
-    """Thomas algorithm for symmetric positive definite tridiagonal systems, batched over the rows."""
-    d, e, r = diag.T.copy(), off.T, rhs.T.copy()  # (n, B): one contiguous row per unknown
-    for i in range(1, d.shape[0]):
-        m = e[i - 1] / d[i - 1]
-        d[i] -= m * e[i - 1]
-        r[i] -= m * r[i - 1]
-    x = np.empty_like(r)
-    x[-1] = r[-1] / d[-1]
-    for i in range(d.shape[0] - 2, -1, -1):
-        x[i] = (r[i] - e[i] * x[i + 1]) / d[i]
-    return x.T
+    """Solve the B tridiagonal systems at once as one block-diagonal system of size B n (LAPACK gtsv)."""
+    B, n = rhs.shape
+    coupling = np.zeros((B, n))
+    coupling[:, :-1] = off  # zero between blocks: the systems stay independent
+    coupling = coupling.ravel()[:-1]
+    *_, x, info = lapack.dgtsv(coupling, diag.ravel(), coupling, rhs.ravel())
+    if info != 0:
+        raise FloatingPointError(f"the Newton system of the box QP is singular (LAPACK gtsv info {info}).")
+    return x.reshape(B, n)
 
 
 def _kkt_residual(x, g, diag, lower, upper, fixed):
