@@ -182,3 +182,16 @@ def test_the_shipped_default_loads_and_samples_every_class():
     assert x.shape == (num_classes, default.config.window, default.model.config.nfeats)
     assert torch.isfinite(x).all() and x.abs().max() <= 1.0
     assert torch.isfinite(default.normalizer.unnormalize(x)).all()
+
+
+def test_class_balanced_batches_draw_every_class_alike_and_repeat_by_step():
+    from dpa_edge.train import TrainConfig, batch_indices
+
+    labels = torch.tensor([0] * 90 + [1] * 8 + [2] * 2)
+    config = TrainConfig(batch_size=64, class_balance=True)
+    drawn = torch.cat([labels[batch_indices(step, labels, config)] for step in range(200)])
+    share = torch.bincount(drawn, minlength=3).double() / len(drawn)
+    assert torch.allclose(share, torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.02)
+    assert torch.equal(batch_indices(7, labels, config), batch_indices(7, labels, config))
+    plain = torch.cat([labels[batch_indices(step, labels, TrainConfig(batch_size=64))] for step in range(200)])
+    assert torch.bincount(plain)[0] / len(plain) > 0.85  # epoch permutations keep the data's proportions

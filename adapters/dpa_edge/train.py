@@ -87,7 +87,7 @@ LOSS_TERMS = ("total", "simple", "velocity", "fk", "foot")
 _CHECKPOINT_FORMAT = 1
 # Fields that may change when a run is resumed: how long it runs and how often it reports.
 _RESUMABLE_CHANGES = ("epochs", "max_steps", "checkpoint_every", "log_every")
-_STREAM_EPOCH, _STREAM_STEP, _STREAM_DROPOUT = 1, 2, 3
+_STREAM_EPOCH, _STREAM_STEP, _STREAM_DROPOUT, _STREAM_BALANCED = 1, 2, 3, 4
 
 
 def _check_int(name: str, value: Any, minimum: int) -> None:
@@ -112,6 +112,8 @@ class TrainConfig:
         mirror: add the left/right mirror image of every training window.
         heading_copies: add this many copies of every window turned by a random heading (seeded).
         batch_size: windows per optimizer step, over all processes.
+        class_balance: draw every batch with replacement so that each class is equally likely (the
+            embedded set is 72 % everyday); off: epoch-wise permutations of the windows.
         learning_rate, weight_decay: of the optimizer (EDGE: 4e-4, 0.02).
         optimizer: one of `OPTIMIZERS`.
         adan_betas: Adan's three betas (EDGE: 0.02, 0.08, 0.01); AdamW uses torch's defaults.
@@ -140,6 +142,7 @@ class TrainConfig:
     mirror: bool = False
     heading_copies: int = 0
     batch_size: int = 64
+    class_balance: bool = False
     learning_rate: float = 4e-4
     weight_decay: float = 0.02
     optimizer: str = "adan"
@@ -307,14 +310,22 @@ def _stream_seed(seed: int, stream: int, index: int, process: int = 0) -> int:
     return (((seed * 1_000_003 + stream) * 2**24 + process) * 2**28 + index) % 2**63
 
 
-def batch_indices(step: int, num_windows: int, config: TrainConfig, process: int = 0,
+def batch_indices(step: int, labels: torch.Tensor, config: TrainConfig, process: int = 0,
                   num_processes: int = 1) -> torch.Tensor:
-    """The share of process `process` of the windows of global batch `step` (epoch-wise seeded permutations)."""
+    """The share of process `process` of the windows of global batch `step`, seeded by the step.
+
+    Epoch-wise seeded permutations, or with `config.class_balance` a class-balanced draw with replacement.
+    """
+    num_windows = len(labels)
+    size = min(config.batch_size, num_windows)
+    if config.class_balance:
+        weights = 1.0 / torch.bincount(labels)[labels].double()
+        generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_BALANCED, step))
+        return torch.multinomial(weights, size, replacement=True, generator=generator)[process::num_processes]
     per_epoch = steps_per_epoch(num_windows, config.batch_size)
     epoch, position = divmod(step, per_epoch)
     generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_EPOCH, epoch))
     order = torch.randperm(num_windows, generator=generator)
-    size = min(config.batch_size, num_windows)
     return order[position * size:(position + 1) * size][process::num_processes]
 
 
@@ -531,7 +542,7 @@ def _one_step(run: _Run) -> EdgeLosses:
     """Take optimizer step `run.step` (forward, backward, clip, step, EMA) and return its losses."""
     accelerator, config = run.accelerator, run.config
     process = accelerator.process_index
-    index = batch_indices(run.step, len(run.data.labels), config, process, accelerator.num_processes)
+    index = batch_indices(run.step, run.data.labels, config, process, accelerator.num_processes)
     x0 = run.data.features[index].to(accelerator.device)
     labels = run.data.labels[index].to(accelerator.device)
     torch.manual_seed(_stream_seed(config.seed, _STREAM_DROPOUT, run.step, process))  # dropout draws
@@ -711,6 +722,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--batch-size", type=int, help="override the config's batch size")
+    parser.add_argument("--class-balance", action="store_true", default=None,
+                        help="draw class-balanced batches (with replacement) instead of epoch permutations")
     parser.add_argument("--lr", type=float, help="override the config's learning rate")
     parser.add_argument("--optimizer", choices=OPTIMIZERS, help="override the config's optimizer")
     parser.add_argument("--ema-decay", type=float, help="override the config's EMA decay")
@@ -727,7 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
     return add_train_arguments(parser)
 
 
-_OVERRIDES = {"steps": "max_steps", "seed": "seed", "batch_size": "batch_size", "lr": "learning_rate",
+_OVERRIDES = {"steps": "max_steps", "seed": "seed", "batch_size": "batch_size", "class_balance": "class_balance",
+              "lr": "learning_rate",
               "optimizer": "optimizer", "ema_decay": "ema_decay", "checkpoint_every": "checkpoint_every"}
 
 
