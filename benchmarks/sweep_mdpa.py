@@ -5,7 +5,7 @@ Fairness rules (evaluation issue): the ground truth is the *training* split, the
 sampler, stitching and seeds, and only M-DPA's knobs change. A setting is admissible only when its transition
 stays gradual: the mean target-probability curve rises (10% -> 90%) over at least half the frames of the
 linear schedule's and is monotone within the tolerance; among admissible settings the one with the lowest
-mean of FID_k and FID_m relative to Linear wins.
+mean of FID_k and FID_m relative to the best heuristic on each (Linear, Sigmoid, Sine) wins.
 
     python benchmarks/sweep_mdpa.py --num-clips 100 --classifier benchmarks/results/classifier
 
@@ -25,7 +25,7 @@ from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
 
 SWEEP_SEED = 1_000_000
-BASELINES = ("linear",)
+BASELINES = ("linear", "sigmoid", "sine")
 BASE = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
 # ``default`` is ControlEnergyGuidance's own defaults; one knob at a time around it, plus trust=none (the global
 # minimiser, which DESIGN.md predicts to collapse the transition).
@@ -51,8 +51,10 @@ def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], 
     return {m: {k: s[k] for k in KEPT} for m, s in results["methods"].items()}
 
 
-def _relative_fid(scores: dict, linear: dict) -> float:
-    return 0.5 * (scores["fid_k"] / linear["fid_k"] + scores["fid_m"] / linear["fid_m"])
+def _relative_fid(scores: dict, baselines: dict) -> float:
+    """Mean of FID_k and FID_m, each over the best heuristic's (below 1: better than every heuristic)."""
+    best = {k: min(b[k] for b in baselines.values()) for k in ("fid_k", "fid_m")}
+    return 0.5 * (scores["fid_k"] / best["fid_k"] + scores["fid_m"] / best["fid_m"])
 
 
 def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict | None:
@@ -68,7 +70,7 @@ def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict
         scores = runs[name]["mdpa"]
         scores.update(evaluate.gradualness(scores, linear))
         scores["admissible"] = scores["gradual"]
-        scores["relative_fid"] = _relative_fid(scores, linear)
+        scores["relative_fid"] = _relative_fid(scores, baselines)
         settings[name] = {"mdpa": SETTINGS[name], **scores}
         print(f"{name:>16}: FID_k {scores['fid_k']:.4g} FID_m {scores['fid_m']:.4g} rise {scores['rise_frames']} "
               f"drop {scores['max_drop']:.3g} admissible {scores['admissible']}", flush=True)
@@ -78,7 +80,7 @@ def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict
               "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start,
               "rule": "admissible = monotone mean curve (drop <= 0.1) and rise >= 0.5 x linear's over the pairs "
                       "where both rise (evaluate.gradualness); "
-                      "chosen = lowest mean of FID_k/FID_k(linear) and FID_m/FID_m(linear)"}
+                      "chosen = lowest mean of FID_k and FID_m, each over the best heuristic's"}
     return {"config": config, "baselines": baselines, "settings": settings, "chosen": chosen,
             "chosen_mdpa": SETTINGS[chosen] if chosen else None}
 

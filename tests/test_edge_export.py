@@ -258,3 +258,15 @@ def test_side_by_side_frames_have_video_friendly_sizes_and_move(transition):
     assert any(not np.array_equal(frames[0], frame) for frame in frames[1:])
     with pytest.raises(ValueError, match="same T"):
         render_frames([panels[0], Panel("C", joints[:5])], progress=False)
+
+
+def test_assemble_motion_chains_segments_that_each_start_at_the_origin():
+    # A root-velocity model decodes every segment from the origin; assembly places them end to end.
+    K, L, o = 3, 8, 4
+    path = torch.zeros(L + (K - 1) * (L - o), 139)
+    path[:, 4] = torch.arange(path.shape[0], dtype=torch.float32) * 0.1  # walking along x
+    path[:, 7:] = torch.tensor([1.0, 0, 0, 0, 1, 0]).repeat(22)  # identity rotations
+    segments = torch.stack([path[k * (L - o): k * (L - o) + L] for k in range(K)])
+    segments[..., 4:6] -= segments[:, :1, 4:6].clone()
+    motion = assemble_motion(segments, overlap=o)
+    torch.testing.assert_close(motion.root[:, 0], path[:, 4])

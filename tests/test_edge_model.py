@@ -278,3 +278,32 @@ def test_forward_matches_a_plain_tensor_reference():
     with torch.no_grad():
         expected = _reference_forward(model.state_dict(), x, t.float(), cond, keep, heads=4)
         torch.testing.assert_close(model(x, t, cond, keep_mask=keep), expected, atol=1e-5, rtol=1e-4)
+
+
+def test_preconditioning_starts_from_the_identity_and_keeps_edge_keys(tmp_path):
+    from dpa_edge.model import cosine_alphas_cumprod
+    from dpa_guidance import edge_scheduler
+
+    torch.testing.assert_close(cosine_alphas_cumprod(), edge_scheduler().alphas_cumprod, atol=1e-6, rtol=0)
+    plain = _model()
+    pre = _model(sigma_data=0.5)
+    assert list(pre.state_dict()) == list(plain.state_dict())  # the schedule is not a parameter
+    pre.load_state_dict(plain.state_dict())
+    x, _, cond = _inputs()
+    with torch.no_grad():
+        # At t = 0 (noise std 0.01) c_skip ~ 1 and c_out ~ 0.02: the output is the input up to the net's share.
+        net = plain(x / math.sqrt(float(cosine_alphas_cumprod()[0]) * 0.25 + 1 - float(cosine_alphas_cumprod()[0])),
+                    torch.zeros(3, dtype=torch.long), cond)
+        out = pre(x, torch.zeros(3, dtype=torch.long), cond)
+        assert (out - x).abs().max() < 0.05 * net.abs().max() + 1e-3
+        # At t = 999 (pure noise) the skip vanishes and the output is sigma_data times the net.
+        late = pre(x, torch.full((3,), 999), cond)
+        torch.testing.assert_close(late, 0.5 * plain(x / math.sqrt(float(1 - cosine_alphas_cumprod()[999]) + 0.25
+                                                                   * float(cosine_alphas_cumprod()[999])),
+                                                     torch.full((3,), 999), cond), atol=1e-3, rtol=1e-3)
+    pre.save_pretrained(tmp_path)
+    assert DanceDecoder.from_pretrained(tmp_path).config.sigma_data == 0.5
+    with pytest.raises(ValueError, match="`sigma_data` must be a positive number"):
+        _model(sigma_data=-1.0)
+    with pytest.raises(ValueError, match="integer timesteps in"):
+        pre(x, torch.full((3,), 1000), cond)

@@ -117,3 +117,45 @@ def test_normalizer_save_load_and_errors(tmp_path):
         norm.normalize(torch.zeros(2, 4))
     with pytest.raises(FileNotFoundError, match="no normaliser"):
         rep.MinMaxNormalizer.from_pretrained(tmp_path / "missing")
+
+
+def _walk(batch=3, frames=12, joints=22, seed=0):
+    """Feature windows whose horizontal root walks anywhere (random start, random steps)."""
+    generator = torch.Generator().manual_seed(seed)
+    x = torch.rand(batch, frames, rep.feature_dim(joints), generator=generator, dtype=torch.float64)
+    start = 20 * torch.randn(batch, 1, 2, generator=generator, dtype=torch.float64)
+    x[..., 4:6] = start + 0.05 * torch.randn(batch, frames, 2, generator=generator, dtype=torch.float64).cumsum(1)
+    return x
+
+
+def test_root_velocity_round_trip_moves_the_start_to_the_origin():
+    x = _walk()
+    v = rep.root_positions_to_velocity(x)
+    torch.testing.assert_close(v[:, :-1, 4:6], x[:, 1:, 4:6] - x[:, :-1, 4:6])
+    torch.testing.assert_close(v[:, -1, 4:6], v[:, -2, 4:6])
+    torch.testing.assert_close(v[..., 6:], x[..., 6:], rtol=0, atol=0)  # height, contacts, rotations as they are
+    back = rep.root_velocity_to_positions(v)
+    torch.testing.assert_close(back[..., 4:6], x[..., 4:6] - x[:, :1, 4:6])
+    # A shifted copy of a window has the same velocities: the model's space is translation-free.
+    shifted = x.clone()
+    shifted[..., 4:6] += torch.tensor([3.0, -7.0], dtype=x.dtype)
+    torch.testing.assert_close(rep.root_positions_to_velocity(shifted), v)
+    with pytest.raises(ValueError, match="frames >= 2"):
+        rep.root_positions_to_velocity(x[:, :1])
+
+
+def test_root_velocity_normalizer_spans_the_steps_and_saves_its_mode(tmp_path):
+    x = _walk(batch=8, frames=30).float()
+    absolute = rep.MinMaxNormalizer.fit(x)
+    velocity = rep.MinMaxNormalizer.fit(x, root_velocity=True)
+    assert velocity.root_velocity and not absolute.root_velocity
+    # The root's range is a step's (about 0.2 here) instead of the whole area's (tens of metres).
+    assert (velocity.data_max[4:6] - velocity.data_min[4:6]).max() < 0.5
+    assert (absolute.data_max[4:6] - absolute.data_min[4:6]).min() > 5
+    restored = velocity.unnormalize(velocity.normalize(x))
+    expected = x.clone()
+    expected[..., 4:6] -= x[:, :1, 4:6]
+    torch.testing.assert_close(restored, expected, atol=1e-5, rtol=0)
+    velocity.save_pretrained(tmp_path)
+    assert rep.MinMaxNormalizer.from_pretrained(tmp_path).root_velocity is True
+    assert rep.sampler_root_channels(velocity) == () and rep.sampler_root_channels(absolute) == rep.ROOT_CHANNELS

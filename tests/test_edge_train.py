@@ -76,7 +76,7 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(windows):
     config = replace(TINY, num_classes=3, dropout=0.0)
     data = prepare_data(windows, config)
     torch.manual_seed(0)
-    model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], 3))
+    model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], 3, data.sigma_data))
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
     x0, labels, scheduler = data.features[:8], data.labels[:8], training.noise_scheduler(config)
 
@@ -193,5 +193,19 @@ def test_class_balanced_batches_draw_every_class_alike_and_repeat_by_step():
     share = torch.bincount(drawn, minlength=3).double() / len(drawn)
     assert torch.allclose(share, torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.02)
     assert torch.equal(batch_indices(7, labels, config), batch_indices(7, labels, config))
-    plain = torch.cat([labels[batch_indices(step, labels, TrainConfig(batch_size=64))] for step in range(200)])
+    plain_config = TrainConfig(batch_size=64, class_balance=False)
+    plain = torch.cat([labels[batch_indices(step, labels, plain_config)] for step in range(200)])
     assert torch.bincount(plain)[0] / len(plain) > 0.85  # epoch permutations keep the data's proportions
+
+
+def test_root_velocity_and_preconditioning_reach_the_model_and_its_normaliser(windows):
+    config = replace(TINY, num_classes=3, root_velocity=True, precondition=True)
+    data = prepare_data(windows, config)
+    assert data.normalizer.root_velocity
+    kwargs = config.model_kwargs(data.features.shape[-1], 3, data.sigma_data)
+    assert kwargs["sigma_data"] == pytest.approx(float(data.features.std()), abs=1e-6)
+    assert replace(config, precondition=False).model_kwargs(data.features.shape[-1], 3)["sigma_data"] is None
+    with pytest.raises(ValueError, match="`precondition` needs `sigma_data`"):
+        config.model_kwargs(data.features.shape[-1], 3)
+    with pytest.raises(ValueError, match="`root_velocity` is False but the config's is True"):
+        prepare_data(windows, config, replace(data.normalizer, root_velocity=False))

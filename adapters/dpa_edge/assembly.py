@@ -7,7 +7,10 @@ weight ``(i + 1) / (o + 1)`` for the incoming segment (EDGE's final assembly, FA
 - foot contacts and root translation: linear cross-fade (the core's `assemble_segments`);
 - joint rotations: geodesic slerp of the decoded (Gram-Schmidt) rotation matrices.
 
-Under hard stitching the overlap frames of consecutive segments are identical and both blends leave them
+Before blending, each segment's horizontal root is shifted so that its first frame lands on the previous
+segment's frame ``L - o`` (the paper's root shift, on unnormalised roots): a root-velocity model decodes
+every segment from the origin, and this places them end to end. Under hard stitching with absolute roots
+the shift is zero, and the overlap frames of consecutive segments are identical, so both blends leave them
 unchanged; the blends matter for segments that were not stitched.
 """
 
@@ -18,12 +21,12 @@ from dataclasses import dataclass
 import torch
 
 from dpa_edge.data.resample import slerp_matrices
-from dpa_edge.representation import FPS, NUM_CONTACTS, ROOT_CHANNELS, split_features
+from dpa_edge.representation import FPS, HORIZONTAL_ROOT_CHANNELS, NUM_CONTACTS, ROOT_CHANNELS, split_features
 from dpa_edge.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
 from dpa_edge.skeleton import forward_kinematics
 from dpa_guidance import assemble_segments
 
-__all__ = ["AssembledMotion", "assemble_motion", "crossfade_rotations", "fade_weights"]
+__all__ = ["AssembledMotion", "assemble_motion", "chain_roots", "crossfade_rotations", "fade_weights"]
 
 
 @dataclass(frozen=True)
@@ -71,14 +74,27 @@ def crossfade_rotations(rotations: torch.Tensor, overlap: int) -> torch.Tensor:
     return out
 
 
+def chain_roots(segments: torch.Tensor, overlap: int) -> torch.Tensor:
+    """Shift each segment's horizontal root (K, L, C) so that its frame 0 is the previous one's frame L - o."""
+    length = segments.shape[1]
+    if not 0 <= overlap < length:
+        raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {length}, got {overlap}")
+    rc = list(HORIZONTAL_ROOT_CHANNELS)
+    out = segments.clone()
+    for k in range(1, segments.shape[0]):
+        out[k, :, rc] += out[k - 1, length - overlap, rc] - out[k, 0, rc]
+    return out
+
+
 def assemble_motion(segments: torch.Tensor, overlap: int, fps: int = FPS) -> AssembledMotion:
     """Stitch unnormalised segment features (K, L, 4 + 3 + 6J) into one `AssembledMotion`.
 
-    Contacts and root are cross-faded linearly, rotations slerped (module docstring); FK runs once on the
-    assembled sequence, as EDGE does.
+    Roots are chained (`chain_roots`), contacts and root cross-faded linearly, rotations slerped (module
+    docstring); FK runs once on the assembled sequence, as EDGE does.
     """
     if segments.dim() != 3:
         raise ValueError(f"`segments` must be (segments, frames, features), got {tuple(segments.shape)}")
+    segments = chain_roots(segments, overlap)
     linear = assemble_segments(segments[None, ..., : NUM_CONTACTS + len(ROOT_CHANNELS)], overlap)[0]
     _, _, rotation_6d = split_features(segments)
     rotations = crossfade_rotations(rotation_6d_to_matrix(rotation_6d), overlap)

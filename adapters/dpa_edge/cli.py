@@ -32,6 +32,7 @@ from dpa_edge.export import (
     write_video,
 )
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
+from dpa_edge.representation import sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 from dpa_guidance import SampleResult
 from dpa_guidance.guidance import TransitionGuidance
@@ -199,7 +200,7 @@ def generate_transition(
     source_id, target_id = class_id(motion_model, source), class_id(motion_model, target)
     guidance = make_guidance(method, guidance_scale, lam)
     model = motion_model.model
-    preset = edge_sampling_preset(model)
+    preset = edge_sampling_preset(model, root_channels=sampler_root_channels(motion_model.normalizer))
     sampler = preset.sampler
     start = time.perf_counter()
     result = sampler.sample(

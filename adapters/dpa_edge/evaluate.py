@@ -55,7 +55,7 @@ from dpa_edge.classifier import (
 )
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_positions
+from dpa_edge.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_positions, sampler_root_channels
 from dpa_edge.sampling import make_model_fn, null_condition
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance, edge_scheduler, slice_windows
 
@@ -491,11 +491,12 @@ def _pose(positions: np.ndarray) -> np.ndarray:
 # the comparison
 
 
-def _sampler(model: DanceDecoder, config: CompareConfig) -> LongRangeSampler:
+def _sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, config: CompareConfig) -> LongRangeSampler:
     """EDGE's DDIM sampler for `model`: overlap L/2, hard stitching, eps re-derived from the clipped x0."""
     length = model.config.seq_len
+    root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
-                            overlap=length // 2, root_channels=ROOT_CHANNELS, max_batch_size=config.max_batch_size,
+                            overlap=length // 2, root_channels=root_channels, max_batch_size=config.max_batch_size,
                             use_clipped_model_output=True)
 
 
@@ -580,8 +581,8 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     gt = _ground_truth(gt_windows, cover, config, classifier)
     state = process_state()
     model.to(state.device)
-    setup = _Generation(_sampler(model, config), {c: i for i, c in enumerate(classes)}, null_condition(model),
-                        model.config.nfeats, config, state.device)
+    setup = _Generation(_sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
+                        null_condition(model), model.config.nfeats, config, state.device)
     results, timing = {}, {}
     for method in config.methods:
         start = time.perf_counter()

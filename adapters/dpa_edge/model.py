@@ -13,6 +13,12 @@ Either way the unconditional output is EDGE's learned null (`null_cond_embed` re
 tokens and `null_cond_hidden` the pooled condition), selected per item by `keep_mask` or drawn with
 `cond_drop_prob` (1.0: all unconditional).
 
+Optionally (`sigma_data` set; EDGE: off) the network is preconditioned as in EDM (Karras et al. 2022), written
+for the variance-preserving cosine schedule ``x_t = a x0 + s eps``: ``x0 = c_skip x_t + c_out net(c_in x_t)``
+with ``c_in = 1/r``, ``c_skip = a sigma_d^2 / r^2``, ``c_out = s sigma_d / r``, ``r^2 = a^2 sigma_d^2 + s^2``.
+The output is still x0; at low noise it starts from the identity instead of having to learn it, which a small
+model trained for minutes otherwise does not (its x0 error exceeded the noise it was given).
+
 Notation: B batch, L frames, D latent width (`latent_dim`), F motion features (`nfeats`).
 """
 
@@ -26,7 +32,15 @@ from diffusers.models.modeling_utils import ModelMixin
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
-__all__ = ["DanceDecoder", "RotaryEmbedding"]
+__all__ = ["DanceDecoder", "RotaryEmbedding", "cosine_alphas_cumprod"]
+
+
+def cosine_alphas_cumprod(num_train_timesteps: int = 1000) -> torch.Tensor:
+    """EDGE's cosine schedule (diffusers' ``squaredcos_cap_v2``): alpha-bar of each of the training steps."""
+    steps = torch.arange(num_train_timesteps + 1, dtype=torch.float64) / num_train_timesteps
+    alpha_bar = torch.cos((steps + 0.008) / 1.008 * math.pi / 2) ** 2
+    betas = (1 - alpha_bar[1:] / alpha_bar[:-1]).clamp(max=0.999)
+    return torch.cumprod(1 - betas, dim=0).float()
 
 ROTARY_THETA = 10000.0
 """Base of the rotary frequencies (EDGE uses rotary-embedding-torch's default)."""
@@ -189,6 +203,10 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         cond_feature_dim: width of EDGE's per-frame condition features; ``None`` for a class model.
         num_classes: number of style classes of a class-conditioned model; ``None`` for EDGE's features.
             Exactly one of `cond_feature_dim` and `num_classes` is set.
+        sigma_data: std of the (normalised) training data for the EDM preconditioning of the module
+            docstring, over EDGE's cosine schedule of `num_train_timesteps`; ``None`` (EDGE) outputs the
+            network's x0 directly.
+        num_train_timesteps: length of the cosine schedule the preconditioning reads (EDGE: 1000).
     """
 
     @register_to_config
@@ -203,10 +221,17 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         dropout: float = 0.1,
         cond_feature_dim: int | None = 4800,
         num_classes: int | None = None,
+        sigma_data: float | None = None,
+        num_train_timesteps: int = 1000,
     ) -> None:
         super().__init__()
         _check_sizes(nfeats, seq_len, latent_dim, ff_size, num_layers, num_heads, dropout)
         _check_conditioning(cond_feature_dim, num_classes)
+        if sigma_data is not None:
+            if not (isinstance(sigma_data, float | int) and math.isfinite(sigma_data) and sigma_data > 0):
+                raise ValueError(f"`sigma_data` must be a positive number or None, got {sigma_data!r}")
+            # Not in the state dict: EDGE's keys stay exact, and the schedule is a function of the config.
+            self.register_buffer("alphas_cumprod", cosine_alphas_cumprod(num_train_timesteps), persistent=False)
         d = latent_dim
         self.null_cond_embed = nn.Parameter(torch.randn(1, seq_len, d))
         self.null_cond_hidden = nn.Parameter(torch.randn(1, d))
@@ -268,8 +293,23 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         film_vector = self.to_time_cond(t_hidden) + cond_hidden
         t_tokens = self.to_time_tokens(t_hidden).unflatten(-1, (2, -1))
         memory = self.norm_cond(torch.cat((cond_tokens, t_tokens), dim=-2))
-        hidden = self.seqTransDecoder(self.input_projection(x), memory, film_vector)
-        return self.final_layer(hidden)
+        c_in, c_skip, c_out = self._preconditioning(t, x.dtype)
+        hidden = self.seqTransDecoder(self.input_projection(c_in * x), memory, film_vector)
+        return c_skip * x + c_out * self.final_layer(hidden)
+
+    def _preconditioning(self, t: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+        """(c_in, c_skip, c_out), each (B, 1, 1) or a scalar: 1, 0, 1 without `sigma_data` (EDGE)."""
+        sigma_data = self.config.sigma_data
+        if sigma_data is None:
+            one = torch.ones((), dtype=dtype, device=t.device)
+            return one, torch.zeros_like(one), one
+        if t.is_floating_point() or (t < 0).any() or (t >= self.alphas_cumprod.shape[0]).any():
+            raise ValueError(f"`t` must hold integer timesteps in [0, {self.alphas_cumprod.shape[0]}) for the "
+                             f"preconditioning, got {t.tolist()}")
+        alpha_bar = self.alphas_cumprod.to(t.device)[t.long()].double()[:, None, None]
+        a, s2, sd2 = alpha_bar.sqrt(), 1.0 - alpha_bar, sigma_data**2
+        r = (alpha_bar * sd2 + s2).sqrt()
+        return tuple(c.to(dtype) for c in (1.0 / r, a * sd2 / r**2, s2.sqrt() * sigma_data / r))
 
     def guided_forward(
         self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, guidance_weight: float

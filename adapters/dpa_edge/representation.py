@@ -22,6 +22,7 @@ __all__ = [
     "CONTACT_JOINTS",
     "CONTACT_THRESHOLD",
     "FPS",
+    "HORIZONTAL_ROOT_CHANNELS",
     "NORMALIZER_FILENAME",
     "NUM_CONTACTS",
     "ROOT_CHANNELS",
@@ -32,6 +33,9 @@ __all__ = [
     "features_to_positions",
     "motion_to_features",
     "num_joints_from_features",
+    "root_positions_to_velocity",
+    "root_velocity_to_positions",
+    "sampler_root_channels",
     "split_features",
 ]
 
@@ -45,6 +49,9 @@ NUM_CONTACTS = len(CONTACT_JOINTS)
 
 ROOT_CHANNELS = (4, 5, 6)
 """Feature channels of the root translation (x, y, z), for the core's root alignment."""
+
+HORIZONTAL_ROOT_CHANNELS = (4, 5)
+"""Feature channels of the horizontal root position (x, y; Z-up), the ones `root_velocity` re-encodes."""
 
 CONTACT_THRESHOLD = 0.01
 """A foot joint is in contact when it moves less than this per frame (metres, at 30 fps)."""
@@ -127,12 +134,60 @@ def features_to_positions(features: torch.Tensor, skeleton: Skeleton | None = No
     return forward_kinematics(local_rotations, root, skeleton)
 
 
+def root_positions_to_velocity(features: torch.Tensor) -> torch.Tensor:
+    """Features (..., T, C) with the horizontal root as per-frame displacement ``p[t+1] - p[t]``.
+
+    The last frame repeats the one before (it has no next frame). The inverse is
+    `root_velocity_to_positions`, up to the window's starting position, which it puts at the origin.
+    """
+    _check_frames(features)
+    rc = list(HORIZONTAL_ROOT_CHANNELS)
+    out = features.clone()
+    step = features[..., 1:, rc] - features[..., :-1, rc]
+    out[..., :-1, rc] = step
+    out[..., -1, rc] = step[..., -1, :]
+    return out
+
+
+def root_velocity_to_positions(features: torch.Tensor) -> torch.Tensor:
+    """Integrate the horizontal root displacements of (..., T, C) back to positions starting at the origin."""
+    _check_frames(features)
+    rc = list(HORIZONTAL_ROOT_CHANNELS)
+    out = features.clone()
+    out[..., :1, rc] = 0.0
+    out[..., 1:, rc] = features[..., :-1, rc].cumsum(dim=-2)
+    return out
+
+
+def _check_frames(features: torch.Tensor) -> None:
+    if features.dim() < 2 or features.shape[-2] < 2 or features.shape[-1] <= max(HORIZONTAL_ROOT_CHANNELS):
+        raise ValueError(
+            f"root velocities need (..., frames >= 2, features) with the root at channels "
+            f"{HORIZONTAL_ROOT_CHANNELS}, got {tuple(features.shape)}"
+        )
+
+
+def sampler_root_channels(normalizer: MinMaxNormalizer) -> tuple[int, ...]:
+    """The `root_channels` to give the core's sampler: the root position channels, or none for velocities.
+
+    The core's root alignment compares overlap windows relative to their first frame; velocity channels
+    are already translation-free and must be compared as they are.
+    """
+    return () if normalizer.root_velocity else ROOT_CHANNELS
+
+
 @dataclass(frozen=True)
 class MinMaxNormalizer:
     """EDGE's per-channel MinMax normaliser to [-1, 1]: ``normalize(x) = clip(x * scale + offset)``.
 
     The statistics come from `fit` on the training split only (or from an EDGE checkpoint). `unnormalize`
     clips to the range first, then inverts: ``(clip(x) - offset) / scale``, EDGE's exact semantics.
+
+    With `root_velocity` (not EDGE's) the model's space holds the horizontal root as per-frame displacement
+    (`root_positions_to_velocity`), so every window is translation-free: a window starting anywhere looks
+    the same, the root's range is a step's instead of the whole capture area's, and overlapping segments
+    that share frames share velocities. `normalize` and `unnormalize` then take windows (..., T >= 2, C)
+    of ordinary features and `unnormalize` returns roots that start at the origin.
 
     Attributes:
         scale: (C,) ``(hi - lo) / (data_max - data_min)`` (a zero range counts as 1), EDGE's ``scale_``.
@@ -141,6 +196,7 @@ class MinMaxNormalizer:
         data_max: (C,) per-channel maximum of the fitted data.
         feature_range: the target range (lo, hi), (-1, 1) in EDGE.
         clip: whether `normalize` clips its output to the range (EDGE: True).
+        root_velocity: whether the horizontal root is encoded as velocity in the model's space (EDGE: False).
     """
 
     scale: torch.Tensor
@@ -149,6 +205,7 @@ class MinMaxNormalizer:
     data_max: torch.Tensor
     feature_range: tuple[float, float] = (-1.0, 1.0)
     clip: bool = True
+    root_velocity: bool = False
 
     def __post_init__(self) -> None:
         channels = self.scale.shape
@@ -164,18 +221,21 @@ class MinMaxNormalizer:
 
     @classmethod
     def fit(
-        cls, x: torch.Tensor, feature_range: tuple[float, float] = (-1.0, 1.0), clip: bool = True
+        cls, x: torch.Tensor, feature_range: tuple[float, float] = (-1.0, 1.0), clip: bool = True,
+        root_velocity: bool = False,
     ) -> MinMaxNormalizer:
         """Fit per-channel statistics on data (..., C), e.g. the training windows (B, T, C)."""
         if x.dim() < 1 or x.numel() == 0:
             raise ValueError(f"`x` must be a non-empty (..., channels) tensor, got {tuple(x.shape)}")
+        if root_velocity:
+            x = root_positions_to_velocity(x)
         flat = x.reshape(-1, x.shape[-1])
         data_min, data_max = flat.min(dim=0).values, flat.max(dim=0).values
         data_range = data_max - data_min
         data_range = torch.where(data_range == 0, torch.ones_like(data_range), data_range)
         lo, hi = (float(v) for v in feature_range)
         scale = (hi - lo) / data_range
-        return cls(scale, lo - data_min * scale, data_min, data_max, (lo, hi), clip)
+        return cls(scale, lo - data_min * scale, data_min, data_max, (lo, hi), clip, root_velocity)
 
     @property
     def num_channels(self) -> int:
@@ -183,14 +243,17 @@ class MinMaxNormalizer:
         return self.scale.shape[0]
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """Map data (..., C) to the feature range (clipped when `clip`)."""
+        """Map data (..., C) to the feature range (clipped when `clip`); (..., T, C) with `root_velocity`."""
+        if self.root_velocity:
+            x = root_positions_to_velocity(x)
         y = x * self._stat(self.scale, x) + self._stat(self.offset, x)
         return y.clamp(*self.feature_range) if self.clip else y
 
     def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
         """Map normalised values (..., C), clipped to the feature range first, back to data units."""
         y = x.clamp(*self.feature_range)
-        return (y - self._stat(self.offset, y)) / self._stat(self.scale, y)
+        y = (y - self._stat(self.offset, y)) / self._stat(self.scale, y)
+        return root_velocity_to_positions(y) if self.root_velocity else y
 
     def _stat(self, stat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """`stat` in the dtype and device of `x`, after checking the channel count."""
@@ -203,7 +266,8 @@ class MinMaxNormalizer:
         path = Path(directory) / NORMALIZER_FILENAME
         path.parent.mkdir(parents=True, exist_ok=True)
         tensors = {name: getattr(self, name).detach().cpu().contiguous() for name in _TENSOR_FIELDS}
-        metadata = {"feature_range": json.dumps(list(self.feature_range)), "clip": json.dumps(self.clip)}
+        metadata = {"feature_range": json.dumps(list(self.feature_range)), "clip": json.dumps(self.clip),
+                    "root_velocity": json.dumps(self.root_velocity)}
         save_file(tensors, str(path), metadata=metadata)
         return path
 
@@ -221,7 +285,8 @@ class MinMaxNormalizer:
             raise ValueError(f"{path} is not a normaliser file: missing {missing or 'its metadata'}")
         lo, hi = json.loads(metadata["feature_range"])
         stats = {name: tensors[name] for name in _TENSOR_FIELDS}
-        return cls(**stats, feature_range=(lo, hi), clip=json.loads(metadata["clip"]))
+        root_velocity = json.loads(metadata.get("root_velocity", "false"))  # files before it: positions
+        return cls(**stats, feature_range=(lo, hi), clip=json.loads(metadata["clip"]), root_velocity=root_velocity)
 
 
 _TENSOR_FIELDS = ("scale", "offset", "data_min", "data_max")

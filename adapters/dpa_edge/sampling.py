@@ -13,7 +13,7 @@ once per step. The null condition is a marker that the ``model_fn`` turns into E
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -88,7 +88,10 @@ def make_model_fn(model: DanceDecoder) -> Callable[[torch.Tensor, torch.Tensor, 
 
 
 def edge_sampling_preset(
-    model: DanceDecoder, segment_length: int | None = None, max_batch_size: int | None = None
+    model: DanceDecoder,
+    segment_length: int | None = None,
+    max_batch_size: int | None = None,
+    root_channels: Sequence[int] = ROOT_CHANNELS,
 ) -> SamplingPreset:
     """The core's EDGE preset (50 DDIM steps, eta 1, overlap L/2, ``"edge_ramp"``) driving `model`.
 
@@ -96,12 +99,15 @@ def edge_sampling_preset(
         model: the denoiser, in eval mode.
         segment_length: frames per segment (default the model's `seq_len`).
         max_batch_size: split each model call into chunks of this many segments.
+        root_channels: root position channels for the overlap cost's alignment; give
+            `dpa_edge.representation.sampler_root_channels(normalizer)` (none for a root-velocity model).
     """
     length = model.config.seq_len if segment_length is None else segment_length
     if not 1 <= length <= model.config.seq_len:
         raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
     model_fn = make_model_fn(model)
-    return edge_preset(model_fn, segment_length=length, root_channels=ROOT_CHANNELS, max_batch_size=max_batch_size)
+    return edge_preset(model_fn, segment_length=length, root_channels=tuple(root_channels),
+                       max_batch_size=max_batch_size)
 
 
 @torch.no_grad()

@@ -113,7 +113,14 @@ class TrainConfig:
         heading_copies: add this many copies of every window turned by a random heading (seeded).
         batch_size: windows per optimizer step, over all processes.
         class_balance: draw every batch with replacement so that each class is equally likely (the
-            embedded set is 72 % everyday); off: epoch-wise permutations of the windows.
+            embedded set is 72 % everyday; it also makes the unconditional model a class-uniform mixture
+            instead of mostly the source class); off: epoch-wise permutations of the windows.
+        root_velocity: encode the horizontal root as per-frame velocity (translation-free windows,
+            `MinMaxNormalizer.root_velocity`); off: EDGE's absolute root positions.
+        precondition: EDM preconditioning of the x0 network (`DanceDecoder`'s `sigma_data`, set to the
+            std of the normalised training windows); off (default): EDGE's raw x0 output. Off for the
+            default because after 1250 CPU steps the preconditioned net had not yet learned to cancel the
+            noise it passes through (sampled joint accelerations ~30x the data's, MODEL_CARD.md).
         learning_rate, weight_decay: of the optimizer (EDGE: 4e-4, 0.02).
         optimizer: one of `OPTIMIZERS`.
         adan_betas: Adan's three betas (EDGE: 0.02, 0.08, 0.01); AdamW uses torch's defaults.
@@ -142,7 +149,9 @@ class TrainConfig:
     mirror: bool = False
     heading_copies: int = 0
     batch_size: int = 64
-    class_balance: bool = False
+    class_balance: bool = True
+    root_velocity: bool = True
+    precondition: bool = False
     learning_rate: float = 4e-4
     weight_decay: float = 0.02
     optimizer: str = "adan"
@@ -210,12 +219,19 @@ class TrainConfig:
         """Read a config written by `to_json`."""
         return cls.from_dict(json.loads(Path(path).read_text()))
 
-    def model_kwargs(self, nfeats: int, num_classes: int) -> dict[str, Any]:
-        """The `DanceDecoder` arguments of this config for data with `nfeats` features."""
+    def model_kwargs(self, nfeats: int, num_classes: int, sigma_data: float | None = None) -> dict[str, Any]:
+        """The `DanceDecoder` arguments of this config for data with `nfeats` features.
+
+        `sigma_data` (the normalised data's std) is required when `precondition` is on.
+        """
+        if self.precondition and sigma_data is None:
+            raise ValueError("`precondition` needs `sigma_data`, the std of the normalised training windows")
         return {
             "nfeats": nfeats, "seq_len": self.window, "latent_dim": self.latent_dim, "ff_size": self.ff_size,
             "num_layers": self.num_layers, "num_heads": self.num_heads, "dropout": self.dropout,
             "cond_feature_dim": None, "num_classes": num_classes,
+            "sigma_data": round(float(sigma_data), 6) if self.precondition else None,
+            "num_train_timesteps": self.num_train_timesteps,
         }
 
     def total_steps(self, num_windows: int) -> int:
@@ -231,7 +247,7 @@ PRESETS: dict[str, TrainConfig] = {
         num_layers=8, latent_dim=512, num_heads=8, ff_size=1024, dropout=0.1, dataset="aist_amass",
         window=150, stride=15, num_classes=11, mirror=False, batch_size=512, learning_rate=4e-4,
         weight_decay=0.02, ema_decay=0.9999, ema_warmup=False, epochs=2000, max_steps=None,
-        checkpoint_every=1000, log_every=50,
+        checkpoint_every=1000, log_every=50, class_balance=False, root_velocity=False, precondition=False,
     ),
     # Small enough to train on a 2-core CPU in under an hour on the embedded set (MODEL_CARD.md says why).
     "default": TrainConfig(),
@@ -262,6 +278,11 @@ class TrainData:
     normalizer: MinMaxNormalizer
     classes: tuple[str, ...]
     counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def sigma_data(self) -> float:
+        """The std of the normalised features, for the model's preconditioning."""
+        return float(self.features.std())
 
 
 def load_windows(config: TrainConfig, aist_dir: str | None = None, amass_dir: str | None = None,
@@ -300,7 +321,11 @@ def prepare_data(windows: WindowSet, config: TrainConfig, normalizer: MinMaxNorm
                          f"{list(windows.classes)}")
     augmented = augment(windows, config)
     features = feature_windows(augmented).float()
-    normalizer = MinMaxNormalizer.fit(features) if normalizer is None else normalizer
+    if normalizer is None:
+        normalizer = MinMaxNormalizer.fit(features, root_velocity=config.root_velocity)
+    elif normalizer.root_velocity != config.root_velocity:
+        raise ValueError(f"the normaliser's `root_velocity` is {normalizer.root_velocity} but the config's is "
+                         f"{config.root_velocity}")
     return TrainData(normalizer.normalize(features), augmented.labels.long(), normalizer, tuple(windows.classes),
                      windows.counts())
 
@@ -424,12 +449,12 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 def _normalizer_state(normalizer: MinMaxNormalizer) -> dict[str, Any]:
     return {"scale": normalizer.scale, "offset": normalizer.offset, "data_min": normalizer.data_min,
             "data_max": normalizer.data_max, "feature_range": list(normalizer.feature_range),
-            "clip": normalizer.clip}
+            "clip": normalizer.clip, "root_velocity": normalizer.root_velocity}
 
 
 def _normalizer_from_state(state: dict[str, Any]) -> MinMaxNormalizer:
     return MinMaxNormalizer(state["scale"], state["offset"], state["data_min"], state["data_max"],
-                            tuple(state["feature_range"]), state["clip"])
+                            tuple(state["feature_range"]), state["clip"], state.get("root_velocity", False))
 
 
 def check_resumable(saved: TrainConfig, config: TrainConfig) -> None:
@@ -514,7 +539,7 @@ def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str,
         raise ValueError(f"`batch_size` {config.batch_size} must be divisible by the "
                          f"{accelerator.num_processes} processes")
     torch.manual_seed(config.seed)
-    model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], len(data.classes)))
+    model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], len(data.classes), data.sigma_data))
     ema = deepcopy(model).requires_grad_(False).eval()
     if state is not None:
         model.load_state_dict(state["model"])
@@ -722,8 +747,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--batch-size", type=int, help="override the config's batch size")
-    parser.add_argument("--class-balance", action="store_true", default=None,
-                        help="draw class-balanced batches (with replacement) instead of epoch permutations")
+    parser.add_argument("--class-balance", action=argparse.BooleanOptionalAction, default=None,
+                        help="class-balanced batches drawn with replacement (default on), or epoch permutations")
     parser.add_argument("--lr", type=float, help="override the config's learning rate")
     parser.add_argument("--optimizer", choices=OPTIMIZERS, help="override the config's optimizer")
     parser.add_argument("--ema-decay", type=float, help="override the config's EMA decay")
