@@ -8,6 +8,7 @@ from .presets import SamplingPreset, edge_preset, edge_scheduler
 from .sampling import LongRangeSampler, SampleResult, assemble_segments, slice_windows
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule
 from .solvers import solve_adam, solve_exact
+from .timeline import SegmentConditions, segment_conditions
 
 try:
     __version__ = version("dpa-guidance")
@@ -19,6 +20,7 @@ __all__ = [
     "LongRangeSampler",
     "MixingProblem",
     "SampleResult",
+    "SegmentConditions",
     "SamplingPreset",
     "ScheduleGuidance",
     "TransitionGuidance",
@@ -27,6 +29,7 @@ __all__ = [
     "edge_preset",
     "edge_scheduler",
     "linear_schedule",
+    "segment_conditions",
     "sigmoid_schedule",
     "sine_schedule",
     "slice_windows",

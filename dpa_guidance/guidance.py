@@ -23,13 +23,20 @@ and round-trips through ``save_pretrained`` / ``from_pretrained``. They run in t
               guider.prepare_models(model)
               batch.noise_pred = model_fn(x, t, batch.class_labels)         # (B, K, L, *F)
               guider.cleanup_models(model)
-          pred = guider(batches).pred                                       # stitched mixed prediction
-          x = guider.stitch(scheduler.step(pred, t, x).prev_sample)         # hard state constraint
+          out = guider(batches)                                             # stitched mixed prediction
+          x = guider.stitch(scheduler.step(out.pred, t, out.sample).prev_sample)  # hard state constraint
 
+  ``out.sample`` is the state to step from: ``x`` itself with ``mixing="cfg"`` (so ``scheduler.step(pred,
+  t, x)`` stays right), CFG++'s virtual state with ``mixing="cfg++"`` (:mod:`dpa_guidance.cfgpp`).
   ``guider.history`` then holds the weights, energy, overlap cost and objective of every step
   (``guider.records()`` stacks them). A stochastic step takes the same stitched noise for every
   segment where the scheduler accepts it (``variance_noise=guider.stitch(noise)``); the state
-  constraint alone keeps the overlaps otherwise (DDPM).
+  constraint alone keeps the overlaps otherwise (DDPM). A timeline through more than two domains
+  (:mod:`dpa_guidance.timeline`) passes per-segment conditions and its pins::
+
+      conds = segment_conditions(null, K, timeline=[(c0, 0), (c1, 3), (c2, K - 1)])
+      guider.set_layout(num_segments=K, segment_length=L, overlap=o, pins=conds.pins)
+      batches = guider.prepare_inputs({"class_labels": (conds.source, conds.target, conds.null)})  # (K, *S)
 
 diffusers (0.42) logs "Guiders are currently an experimental feature" on every guider construction,
 including ``from_pretrained`` and ``new()``; sweeps build many guiders, so the warning is silenced
@@ -43,7 +50,7 @@ import contextlib
 import inspect
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from typing import TYPE_CHECKING
@@ -52,24 +59,20 @@ import torch
 from diffusers.configuration_utils import register_to_config
 from diffusers.guiders.guider_utils import BaseGuidance, GuiderOutput
 
+from .cfgpp import cfgpp_step_inputs, check_mixing
 from .conversions import NoiseLevel, StepLevels, resolve_prediction_type, scheduler_levels
 from .energy import (
     DEFAULT_PINS,
     ENERGY_WEIGHTINGS,
     ROOT_ALIGNMENTS,
     MixingProblem,
+    normalize_pins,
     step_energy_scale,
     stitch_overlaps,
 )
-from .schedules import (
-    Schedule,
-    check_guidance_scale,
-    get_schedule,
-    guidance_scale_at,
-    schedule_name,
-    schedule_weights,
-)
+from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
 from .solvers import initial_weights, solve_adam, solve_exact
+from .timeline import segment_positions
 
 if TYPE_CHECKING:
     from diffusers.modular_pipelines.modular_pipeline import BlockState
@@ -125,6 +128,7 @@ class SegmentLayout:
     segment_length: int
     overlap: int = 0
     root_channels: tuple[int, ...] = ()
+    pins: dict[int, float] | None = None  # None: DEFAULT_PINS; a timeline's: timeline_pins
 
     def __post_init__(self) -> None:
         if self.num_segments < 2:
@@ -132,6 +136,9 @@ class SegmentLayout:
         if not 0 <= self.overlap < self.segment_length:
             raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment_length={self.segment_length}, "
                              f"got {self.overlap}.")
+        if self.pins is not None:
+            segment_positions(self.pins, self.num_segments)  # refuses pins that do not cut intervals
+            object.__setattr__(self, "pins", normalize_pins(self.pins, self.num_segments))
 
 
 @dataclass
@@ -146,6 +153,12 @@ class StepRecord:
     guidance_scale: float
     timestep: torch.Tensor
     diagnostics: dict = field(default_factory=dict)
+
+
+class TransitionGuiderOutput(GuiderOutput):
+    """diffusers' ``GuiderOutput`` plus ``sample``, the state ``scheduler.step`` starts from (cfg++: virtual)."""
+
+    sample: torch.Tensor
 
 
 def stack_records(records: Sequence[StepRecord]) -> dict:
@@ -176,18 +189,21 @@ def fill_unused(source: torch.Tensor, target: torch.Tensor, need_source: torch.T
 class TransitionGuidance(BaseGuidance):
     """Shared base: builds the step's mixing problem and mixes the three predictions with chosen weights.
 
-    Subclasses implement :meth:`choose_weights` and :meth:`required_predictions`.
+    Subclasses implement :meth:`choose_weights` and :meth:`required_predictions`. ``pins`` arguments are
+    ``{segment: weight}`` (default ``DEFAULT_PINS``; a timeline's from :func:`~dpa_guidance.timeline.timeline_pins`).
     """
 
     _input_predictions = ["pred_cond_source", "pred_cond_target", "pred_uncond"]
 
-    def __init__(self, guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled):
+    def __init__(self, guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
+                 mixing="cfg"):
         with _quiet_experimental_warning():
             super().__init__(start=start, stop=stop, enabled=enabled)
         check_guidance_scale(guidance_scale)
         _check_nonnegative(lam=lam, energy_weight=energy_weight)
         _check_choice("energy_weighting", energy_weighting, ENERGY_WEIGHTINGS)
         _check_choice("root_alignment", root_alignment, ROOT_ALIGNMENTS)
+        check_mixing(mixing)
         # Run-time state of a user-driven loop (not config): see set_scheduler / set_layout / set_state.
         self._scheduler = None
         self._prediction_type: str | None = None
@@ -207,17 +223,18 @@ class TransitionGuidance(BaseGuidance):
         return step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
-                      guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0) -> MixingProblem:
+                      guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0, pins=None) -> MixingProblem:
         """The :class:`MixingProblem` of one step with this guidance's weights of the objective."""
         return MixingProblem(
             x_t, uncond, source, target, alpha_bar=alpha_bar, sigma=sigma, prediction_type=prediction_type,
             guidance_scale=guidance_scale, overlap=overlap, lam=self.config.lam,
-            energy_weight=self.config.energy_weight, energy_scale=energy_scale, root_channels=root_channels,
+            energy_weight=self.config.energy_weight, energy_scale=energy_scale,
+            pins=DEFAULT_PINS if pins is None else pins, root_channels=root_channels,
             root_alignment=self.config.root_alignment, **self._problem_options(),
         )
 
     def _problem_options(self) -> dict:
-        return {"pins": DEFAULT_PINS}
+        return {}
 
     def in_interval(self, step: int, num_steps: int) -> bool:
         """Whether ``step`` lies in the ``[start, stop)`` fraction of the steps where weights are optimised."""
@@ -231,20 +248,21 @@ class TransitionGuidance(BaseGuidance):
     def mix(self, x_t: torch.Tensor, uncond: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *,
             levels: StepLevels, prediction_type: str, overlap: int, root_channels: Sequence[int] = (),
             step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
-            generator: torch.Generator | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+            generator: torch.Generator | None = None,
+            pins: Mapping[int, float] | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
         """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
 
         Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
         anything. Returns the stitched native prediction, the step's problem and its record.
         """
-        need_source, need_target = (m.to(x_t.device) for m in self.required_predictions(x_t.shape[1]))
+        need_source, need_target = (m.to(x_t.device) for m in self.required_predictions(x_t.shape[1], pins))
         source, target = fill_unused(source, target, need_source, need_target)
         s = self.guidance_scale_at(step, num_steps)
         c_t = self.energy_scale(levels.level, levels.level_next, levels.noise_std).expand(x_t.shape[0])
         problem = self.build_problem(
             x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
             root_channels=root_channels, guidance_scale=s, alpha_bar=levels.alpha_bar, sigma=levels.sigma,
-            energy_scale=c_t,
+            energy_scale=c_t, pins=pins,
         )
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
                                              generator=generator)
@@ -255,7 +273,19 @@ class TransitionGuidance(BaseGuidance):
                             diagnostics)
         return prediction, problem, record
 
-    def required_predictions(self, num_segments: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def step_inputs(self, prediction: torch.Tensor, problem: MixingProblem) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(model_output, sample)`` for ``scheduler.step``: ``(P, x_t)`` for cfg, CFG++'s virtual state for cfg++."""
+        if self.config.mixing == "cfg":
+            return prediction, problem.x_t
+        return cfgpp_step_inputs(prediction, problem.uncond, problem.x_t, problem.prediction_type, problem.level,
+                                 problem.overlap)
+
+    def check_scheduler(self, scheduler) -> None:
+        """Refuse a scheduler the configured ``mixing`` cannot step (CFG++: DDIM and DDPM only)."""
+        check_mixing(self.config.mixing, scheduler)
+
+    def required_predictions(self, num_segments: int,
+                             pins: Mapping[int, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(K,) bool masks of the segments that need the source and the target call."""
         raise NotImplementedError
 
@@ -268,15 +298,19 @@ class TransitionGuidance(BaseGuidance):
         schedulers such as DPM-Solver multistep keep one history for the whole latent).
         """
         self._prediction_type = resolve_prediction_type(scheduler, prediction_type)
+        self.check_scheduler(scheduler)
         if not float(eta) >= 0:
             raise ValueError(f"`eta` must be >= 0, got {eta}.")
         self._scheduler, self._eta = scheduler, float(eta)
 
     def set_layout(self, num_segments: int, segment_length: int, overlap: int = 0,
-                   root_channels: Sequence[int] = ()) -> None:
-        """Extension: the segment layout of the latents (K segments of L frames sharing ``overlap``)."""
+                   root_channels: Sequence[int] = (), pins: Mapping[int, float] | None = None) -> None:
+        """Extension: the segment layout of the latents (K segments of L frames sharing ``overlap``).
+
+        ``pins`` are a timeline's (``segment_conditions(..., timeline=...).pins``); default source and target.
+        """
         self._layout = SegmentLayout(int(num_segments), int(segment_length), int(overlap),
-                                     tuple(int(c) for c in root_channels))
+                                     tuple(int(c) for c in root_channels), pins)
 
     def set_state(self, step: int, num_inference_steps: int, timestep: torch.Tensor,
                   latents: torch.Tensor | None = None, generator: torch.Generator | None = None) -> None:
@@ -313,10 +347,11 @@ class TransitionGuidance(BaseGuidance):
                 for i, name in enumerate(self._input_predictions)]
 
     def forward(self, pred_cond_source: torch.Tensor, pred_cond_target: torch.Tensor,
-                pred_uncond: torch.Tensor) -> GuiderOutput:
+                pred_uncond: torch.Tensor) -> TransitionGuiderOutput:
         """Mix the three predictions (B, K, L, *F) of the current step; records the step in ``history``.
 
-        Returns ``GuiderOutput(pred=stitched mixed prediction, pred_cond=None, pred_uncond=pred_uncond)``.
+        Returns ``TransitionGuiderOutput(pred, pred_cond=None, pred_uncond, sample)``: step with
+        ``scheduler.step(pred, t, sample)`` (cfg: the stitched mix at ``sample = x_t``).
         """
         x_t, layout = self._run_state()
         for name, pred in (("pred_cond_source", pred_cond_source), ("pred_cond_target", pred_cond_target),
@@ -324,15 +359,17 @@ class TransitionGuidance(BaseGuidance):
             if pred.shape != x_t.shape:
                 raise ValueError(f"`{name}` must be shaped like the latents {tuple(x_t.shape)}, "
                                  f"got {tuple(pred.shape)}.")
-        prediction, _, record = self.mix(
+        prediction, problem, record = self.mix(
             x_t, pred_uncond, pred_cond_source, pred_cond_target,
             levels=scheduler_levels(self._scheduler, self._step, self._eta), prediction_type=self._prediction_type,
             overlap=layout.overlap, root_channels=layout.root_channels, step=self._step,
             num_steps=self._num_inference_steps, timestep=self._timestep,
             previous=self.history[-1].weights if self.history else None, generator=self._generator,
+            pins=layout.pins,
         )
         self.history.append(record)
-        return GuiderOutput(pred=prediction, pred_cond=None, pred_uncond=pred_uncond)
+        model_output, sample = self.step_inputs(prediction, problem)
+        return TransitionGuiderOutput(pred=model_output, pred_cond=None, pred_uncond=pred_uncond, sample=sample)
 
     def stitch(self, x: torch.Tensor) -> torch.Tensor:
         """The hard continuity constraint ``x_k+1[:o] <- x_k[L-o:]`` of the layout (states, noise)."""
@@ -397,7 +434,8 @@ class ControlEnergyGuidance(TransitionGuidance):
             schedule where ``"none"`` follows the SNR over ~11 orders of magnitude) or ``"kl"``.
         solver: ``"exact"`` (box QP, no model call) or ``"adam"`` (the paper's 20 steps).
         trust_region: radius around the initial weights for ``"exact"``; ``None``: the whole box.
-        init: ``"ramp"`` (linear 0..1), ``"constant"`` (0.5) or ``"uniform"`` (random).
+        init: ``"ramp"`` (linear 0..1; along a timeline 0..1 within each interval between waypoints),
+            ``"constant"`` (0.5) or ``"uniform"`` (random); pinned weights are always at their pins.
         warm_start: start each step from the previous step's solution instead of ``init``.
         bounds: box of the weights.
         reference_schedule: ``w_ref`` of the prior (a schedule name).
@@ -407,6 +445,8 @@ class ControlEnergyGuidance(TransitionGuidance):
         adam_steps, adam_lr: the Adam solver's settings.
         start, stop: fractions of the steps between which weights are optimised (outside: ``init``).
         enabled: diffusers' switch; a disabled guider keeps the initial weights.
+        mixing: the update rule, ``"cfg"`` (default: the scheduler steps with P) or ``"cfg++"`` (x0 from P,
+            re-noising with the unconditional eps; DDIM and DDPM only; see :mod:`dpa_guidance.cfgpp`).
     """
 
     @register_to_config
@@ -430,8 +470,10 @@ class ControlEnergyGuidance(TransitionGuidance):
         start: float = 0.0,
         stop: float = 1.0,
         enabled: bool = True,
+        mixing: str = "cfg",
     ):
-        super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled)
+        super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
+                         mixing)
         _check_choice("solver", solver, SOLVERS)
         _check_choice("init", init, INITS)
         get_schedule(reference_schedule)
@@ -446,21 +488,21 @@ class ControlEnergyGuidance(TransitionGuidance):
             raise ValueError(f"`adam_steps` must be >= 0 and `adam_lr` > 0, got {adam_steps}, {adam_lr}.")
 
     def _problem_options(self) -> dict:
-        return {"pins": DEFAULT_PINS, "pin_weight": self.config.pin_weight,
-                "prior_weight": self.config.prior_weight, "w_ref": None}
+        return {"pin_weight": self.config.pin_weight, "prior_weight": self.config.prior_weight, "w_ref": None}
 
     def build_problem(self, *args, **kwargs) -> MixingProblem:
-        """As the base class, with the prior's reference weights from ``reference_schedule``."""
+        """As the base class, with the prior's reference weights from ``reference_schedule`` (per interval)."""
         problem = super().build_problem(*args, **kwargs)
         if self.config.prior_weight > 0:
-            problem.w_ref = schedule_weights(self.config.reference_schedule, problem.num_segments,
-                                             dtype=torch.float64)
+            u = segment_positions(problem.pins, problem.num_segments, dtype=torch.float64)
+            problem.w_ref = apply_schedule(self.config.reference_schedule, u)
         return problem
 
-    def init_weights(self, batch_size: int, num_segments: int, generator=None, **like) -> torch.Tensor:
-        """The configured ``init`` as (B, K), before pins are applied."""
+    def init_weights(self, batch_size: int, num_segments: int, generator=None, *,
+                     pins: Mapping[int, float] | None = None, **like) -> torch.Tensor:
+        """The configured ``init`` as (B, K), before pins are applied (``"ramp"`` runs per interval of ``pins``)."""
         if self.config.init == "ramp":
-            return torch.linspace(0.0, 1.0, num_segments, **like).expand(batch_size, num_segments).clone()
+            return segment_positions(pins, num_segments, **like).expand(batch_size, num_segments).clone()
         if self.config.init == "constant":
             return torch.full((batch_size, num_segments), 0.5, **like)
         device = like.get("device")
@@ -476,7 +518,7 @@ class ControlEnergyGuidance(TransitionGuidance):
         if self.config.warm_start and previous is not None:
             init = previous.to(**like)
         else:
-            init = self.init_weights(problem.batch_size, problem.num_segments, generator, **like)
+            init = self.init_weights(problem.batch_size, problem.num_segments, generator, pins=problem.pins, **like)
         if not (self._enabled and self.in_interval(step, num_steps)):  # _enabled: diffusers' enable()/disable()
             return initial_weights(problem, init, tuple(self.config.bounds)), {"optimised": False}
         bounds = tuple(self.config.bounds)
@@ -487,12 +529,12 @@ class ControlEnergyGuidance(TransitionGuidance):
                                  return_info=True)
         return w, {"optimised": True, **info}
 
-    def required_predictions(self, num_segments):
+    def required_predictions(self, num_segments, pins=None):
         """Hard pins at 0 need no target call, hard pins at 1 no source call."""
         need_source = torch.ones(num_segments, dtype=torch.bool)
         need_target = torch.ones(num_segments, dtype=torch.bool)
         if self.config.pin_weight is None:
-            for k, value in _pins(num_segments).items():
+            for k, value in normalize_pins(DEFAULT_PINS if pins is None else pins, num_segments).items():
                 need_source[k] &= value != 1.0
                 need_target[k] &= value != 0.0
         return need_source, need_target
@@ -501,10 +543,13 @@ class ControlEnergyGuidance(TransitionGuidance):
 class ScheduleGuidance(TransitionGuidance):
     """Heuristic baseline: ``w_k = f(k / (K - 1))`` at every step, recording the same E, C and J.
 
+    Along a timeline the position runs per interval: segment k in ``[s_j, s_{j+1})`` gets
+    ``f((k - s_j) / (s_{j+1} - s_j))``, the last segment ``f(1)``.
+
     Args:
         schedule: a name (``"linear"``, ``"sigmoid"``, ``"sine"``, ``"cosine"``) or a callable
             ``f(u: Tensor[K]) -> Tensor[K]`` (accepted at run time; such a guider cannot be saved).
-        guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled:
+        guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing:
             as in :class:`ControlEnergyGuidance` (they only affect what is recorded, and the mix).
     """
 
@@ -520,8 +565,10 @@ class ScheduleGuidance(TransitionGuidance):
         start: float = 0.0,
         stop: float = 1.0,
         enabled: bool = True,
+        mixing: str = "cfg",
     ):
-        super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled)
+        super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
+                         mixing)
         if isinstance(schedule, str) and schedule.startswith(CUSTOM_SCHEDULE_PREFIX):
             raise ValueError("a custom schedule cannot be restored from a config: pass the callable itself.")
         self._schedule: Callable = get_schedule(schedule)
@@ -530,23 +577,19 @@ class ScheduleGuidance(TransitionGuidance):
             name = CUSTOM_SCHEDULE_PREFIX + getattr(schedule, "__qualname__", type(schedule).__name__)
         self.register_to_config(schedule=name)
 
-    def weights(self, num_segments: int, **like) -> torch.Tensor:
-        """The schedule's fixed weights (K,)."""
-        return schedule_weights(self._schedule, num_segments, **like)
+    def weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None, **like) -> torch.Tensor:
+        """The schedule's fixed weights (K,), per interval between the ``pins`` (default: over all segments)."""
+        return apply_schedule(self._schedule, segment_positions(pins, num_segments, **like))
 
     def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None):
         """The fixed schedule, whatever the state."""
-        w = self.weights(problem.num_segments, dtype=problem.p0.dtype, device=problem.p0.device)
+        w = self.weights(problem.num_segments, pins=problem.pins, dtype=problem.p0.dtype, device=problem.p0.device)
         return w.expand(problem.batch_size, -1).clone(), {"optimised": False}
 
-    def required_predictions(self, num_segments):
+    def required_predictions(self, num_segments, pins=None):
         """Segments at weight 0 need no target call, at weight 1 no source call."""
-        w = self.weights(num_segments, dtype=torch.float64)
+        w = self.weights(num_segments, pins=pins, dtype=torch.float64)
         return w != 1.0, w != 0.0
-
-
-def _pins(num_segments: int) -> dict[int, float]:
-    return {k % num_segments: v for k, v in DEFAULT_PINS.items()}
 
 
 def _check_triples(fields: dict, name: str) -> None:

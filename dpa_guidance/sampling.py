@@ -11,6 +11,10 @@ Per step (DESIGN.md section 2): one model call on a batch holding every segment'
 source and target inputs; the guidance picks the weights; the mixed prediction is stitched
 (``P_k+1[:o] <- P_k[L-o:]``); every segment steps with the same stitched noise; the state overlaps are
 copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
+
+The segments travel from ``source`` to ``target``, or along a ``timeline`` of waypoints through more
+than two domains (:mod:`dpa_guidance.timeline`). The guidance's ``mixing`` picks the update: ``"cfg"``
+steps with the mixed prediction, ``"cfg++"`` re-noises with the unconditional eps (:mod:`dpa_guidance.cfgpp`).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from tqdm.auto import trange
 from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
 from .energy import stitch_overlaps
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
+from .timeline import Waypoint, segment_conditions
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -81,7 +86,7 @@ def slice_windows(sequence: torch.Tensor, length: int, stride: int) -> torch.Ten
 
 
 class LongRangeSampler:
-    """Samples K overlapping segments that travel from a source condition to a target condition.
+    """Samples K overlapping segments that travel from a source to a target condition (or along a timeline).
 
     Args:
         model_fn: the denoiser (see the module docstring).
@@ -129,10 +134,10 @@ class LongRangeSampler:
     @torch.no_grad()
     def sample(
         self,
-        source: torch.Tensor,
-        target: torch.Tensor,
-        null: torch.Tensor,
-        num_segments: int,
+        source: torch.Tensor | None = None,
+        target: torch.Tensor | None = None,
+        null: torch.Tensor | None = None,
+        num_segments: int | None = None,
         batch_size: int = 1,
         feature_dim: int | Sequence[int] = (),
         guidance: TransitionGuidance | None = None,
@@ -145,14 +150,15 @@ class LongRangeSampler:
         progress: bool = True,
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float32,
+        timeline: Sequence[Waypoint] | None = None,
     ) -> SampleResult:
         """Run the reverse process and return the segments, the long sequence and per-step records.
 
         Args:
             source: the source condition (first segment); a leading K axis gives each segment its own.
             target: the target condition (last segment), same layout.
-            null: the unconditional condition, same layout.
-            num_segments: K >= 2.
+            null: the unconditional condition, same layout (required).
+            num_segments: K >= 2 (required).
             batch_size: B.
             feature_dim: trailing feature shape F (an int or a tuple).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
@@ -161,16 +167,23 @@ class LongRangeSampler:
             generator: seeds the initial noise and the per-step noise.
             latents: (B, K, L, *F) initial noise instead of a draw (stitched on entry).
             per_segment: whether conditions carry a leading K axis; None infers it (see
-                ``_segment_conditions``).
+                :func:`dpa_guidance.timeline.stack_conditions`).
             callback: called after every step with ``{"i", "t", "x", "denoised", "weights"}``.
             progress: show a tqdm bar.
             device: where the state lives (default: the latents', or CPU).
             dtype: the state's dtype when drawn here (default float32).
+            timeline: instead of ``source`` and ``target``, waypoints ``[(condition, segment_index), ...]``
+                with strictly increasing indices from 0 to K - 1 (``-1``: the last segment); each segment
+                mixes the pair of waypoints around it, waypoint segments are pinned to their condition
+                (:mod:`dpa_guidance.timeline`). Two waypoints at 0 and K - 1 equal ``source``/``target``.
         """
         guidance = ControlEnergyGuidance() if guidance is None else guidance
         if not isinstance(guidance, TransitionGuidance):
             raise TypeError("`guidance` must be a ControlEnergyGuidance or ScheduleGuidance, "
                             f"got {type(guidance).__name__}.")
+        guidance.check_scheduler(self.scheduler)
+        if null is None or num_segments is None:
+            raise ValueError("`null` (the unconditional condition) and `num_segments` are required.")
         K, B, N = int(num_segments), int(batch_size), int(num_inference_steps)
         if K < 2:
             raise ValueError(f"`num_segments` must be >= 2 (source and target), got {num_segments}.")
@@ -182,8 +195,8 @@ class LongRangeSampler:
             raise ValueError(f"`eta` must be >= 0, got {eta}.")
         shape = (B, K, self.segment_length) + _feature_shape(feature_dim)
         x = self._initial_state(shape, latents, generator, device, dtype)
-        conds = _segment_conditions((null, source, target), K, per_segment, x.device)
-        need_source, need_target = (m.to(x.device) for m in guidance.required_predictions(K))
+        conds = segment_conditions(null, K, source, target, timeline, per_segment, x.device)
+        need_source, need_target = (m.to(x.device) for m in guidance.required_predictions(K, conds.pins))
 
         self.scheduler.set_timesteps(N, device=x.device)
         timesteps = self.scheduler.timesteps
@@ -192,15 +205,16 @@ class LongRangeSampler:
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
             levels = scheduler_levels(self.scheduler, i, eta)
-            U, A, T = self._predict(x, t, conds, need_source, need_target, i)
+            U, A, T = self._predict(x, t, (conds.null, conds.source, conds.target), need_source, need_target, i)
             prediction, problem, record = guidance.mix(
                 x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
                 root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
-                previous=records[-1].weights if records else None, generator=generator,
+                previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
             )
             if noise_in_step:
                 step_kwargs["variance_noise"] = stitch_overlaps(_randn(shape, generator, x), self.overlap)
-            x = self.scheduler.step(prediction, t, x, **step_kwargs).prev_sample
+            model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
+            x = self.scheduler.step(model_output, t, sample, **step_kwargs).prev_sample
             x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
             records.append(record)
             if callback is not None:
@@ -270,30 +284,6 @@ def _feature_shape(feature_dim) -> tuple[int, ...]:
     if any(d < 1 for d in shape):
         raise ValueError(f"`feature_dim` entries must be >= 1, got {feature_dim}.")
     return shape
-
-
-def _segment_conditions(conds, num_segments: int, per_segment: bool | None, device) -> list[torch.Tensor]:
-    """Each condition as (K, *S): shared ones are repeated, per-segment ones (leading K axis) kept.
-
-    With ``per_segment=None`` a condition counts as per-segment when it has one more dimension than the
-    smallest of the three and that dimension is K.
-    """
-    conds = [torch.as_tensor(c, device=device) for c in conds]
-    min_dim = min(c.dim() for c in conds)
-    out = []
-    for name, c in zip(("null", "source", "target"), conds):
-        segmented = per_segment if per_segment is not None else (c.dim() == min_dim + 1 and c.shape[0] == num_segments)
-        if segmented:
-            if c.dim() == 0 or c.shape[0] != num_segments:
-                raise ValueError(f"per-segment `{name}` must have a leading axis of {num_segments} segments, "
-                                 f"got shape {tuple(c.shape)}.")
-            out.append(c)
-        else:
-            out.append(c.unsqueeze(0).expand((num_segments,) + c.shape))
-    base = {tuple(c.shape[1:]) for c in out}
-    if len(base) != 1:
-        raise ValueError(f"source, target and null conditions must share one shape per segment, got {sorted(base)}.")
-    return out
 
 
 def _randn(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:

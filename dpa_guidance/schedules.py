@@ -1,8 +1,10 @@
 """Heuristic transition schedules ``f(u) -> w`` over segment positions, and per-step guidance scales.
 
 A schedule maps the normalised segment position ``u_k = k / (K - 1)`` in [0, 1] to a mixing weight,
-with ``f(0) = 0`` (source) and ``f(1) = 1`` (target). The paper compares linear, sigmoid and sine
-schedules without giving their shapes; the definitions below are this project's (DESIGN.md section 2).
+with ``f(0) = 0`` (source) and ``f(1) = 1`` (target); along a timeline the position runs from 0 to 1
+within each interval between waypoints (:func:`dpa_guidance.timeline.segment_positions`). The paper
+compares linear, sigmoid and sine schedules without giving their shapes; the definitions below are this
+project's (DESIGN.md section 2).
 """
 
 from __future__ import annotations
@@ -68,10 +70,14 @@ def schedule_name(schedule: str | Schedule) -> str | None:
 
 def schedule_weights(schedule: str | Schedule, num_segments: int, **like) -> torch.Tensor:
     """Weights ``f(k / (K - 1))`` for K segments, (K,), checked to be finite."""
-    u = torch.linspace(0.0, 1.0, num_segments, **like)
+    return apply_schedule(schedule, torch.linspace(0.0, 1.0, num_segments, **like))
+
+
+def apply_schedule(schedule: str | Schedule, u: torch.Tensor) -> torch.Tensor:
+    """Weights ``f(u)`` at segment positions u (K,) in [0, 1], checked to be a finite (K,) tensor."""
     w = get_schedule(schedule)(u)
     if not isinstance(w, torch.Tensor) or w.shape != u.shape:
-        raise ValueError(f"a schedule must map a ({num_segments},) tensor to a ({num_segments},) tensor.")
+        raise ValueError(f"a schedule must map a ({len(u)},) tensor to a ({len(u)},) tensor.")
     if not torch.isfinite(w).all():
         raise ValueError(f"schedule {schedule!r} returned non-finite weights {w.tolist()}.")
     return w

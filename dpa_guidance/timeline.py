@@ -1,0 +1,166 @@
+"""Timelines: long-range transitions through more than two domains, and the conditions of every segment.
+
+A timeline is a list of waypoints ``[(c_0, s_0), ..., (c_{J-1}, s_{J-1})]``: condition ``c_j`` holds at
+segment ``s_j``, with ``0 = s_0 < s_1 < ... < s_{J-1} = K - 1`` (``-1`` may stand for the last segment).
+Every segment k with ``s_j <= k < s_{j+1}`` mixes the pair ``(A, B) = (c_j, c_{j+1})`` with its own weight
+``w_k``; the last segment takes the last pair ``(c_{J-2}, c_{J-1})``. The weights are pinned to
+
+    w_{s_j} = 0 for j < J - 1,   w_{K-1} = 1,
+
+so that every waypoint segment is exactly its waypoint's condition. The pinned segments cut the K
+segments into intervals; initial weights and heuristic schedules run from 0 to 1 within each interval
+(:func:`segment_positions`). Two waypoints at 0 and K - 1 are the plain source/target transition
+(``DEFAULT_PINS``).
+"""
+
+from __future__ import annotations
+
+import operator
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+
+from .energy import DEFAULT_PINS, normalize_pins
+
+Waypoint = tuple[torch.Tensor, int]
+
+
+@dataclass(frozen=True)
+class SegmentConditions:
+    """The conditions of each segment's three predictions, each (K, *S), and the pins of the weights."""
+
+    null: torch.Tensor
+    source: torch.Tensor
+    target: torch.Tensor
+    pins: dict[int, float]
+
+
+def check_timeline_indices(indices: Sequence[int], num_segments: int) -> tuple[int, ...]:
+    """The waypoints' segment indices, validated and with ``-1`` resolved to ``K - 1``."""
+    K = int(num_segments)
+    if len(indices) < 2:
+        raise ValueError(f"`timeline` needs at least 2 waypoints (source and target), got {len(indices)}.")
+    resolved = []
+    for j, index in enumerate(indices):
+        try:
+            s = operator.index(index)
+        except TypeError:
+            raise TypeError(f"`timeline[{j}]` segment index must be an int, got {type(index).__name__}.") from None
+        if not -1 <= s < K:
+            raise ValueError(f"`timeline[{j}]` segment index {s} is out of range for {K} segments "
+                             f"(0..{K - 1}, or -1 for the last).")
+        resolved.append(s % K)
+    if any(b <= a for a, b in zip(resolved, resolved[1:])):
+        raise ValueError(f"`timeline` segment indices must be strictly increasing, got {[int(i) for i in indices]}.")
+    if resolved[0] != 0:
+        raise ValueError(f"the first waypoint of `timeline` must be at segment 0, got {resolved[0]}.")
+    if resolved[-1] != K - 1:
+        raise ValueError(f"the last waypoint of `timeline` must be at the last segment {K - 1} (or -1), "
+                         f"got {resolved[-1]}.")
+    return tuple(resolved)
+
+
+def timeline_pins(indices: Sequence[int], num_segments: int) -> dict[int, float]:
+    """``{s_j: 0}`` for every waypoint but the last, and ``{K - 1: 1}``."""
+    indices = check_timeline_indices(indices, num_segments)
+    return {**{s: 0.0 for s in indices[:-1]}, indices[-1]: 1.0}
+
+
+def segment_intervals(indices: Sequence[int], num_segments: int) -> torch.Tensor:
+    """(K,) long: the j of the waypoint pair ``(c_j, c_{j+1})`` each segment mixes (the last: J - 2)."""
+    starts = torch.tensor(check_timeline_indices(indices, num_segments)[:-1])
+    return torch.searchsorted(starts, torch.arange(int(num_segments)), right=True) - 1
+
+
+def segment_positions(pins: Mapping[int, float] | None, num_segments: int, **like) -> torch.Tensor:
+    """Each segment's position in [0, 1] within its interval between pinned segments, (K,).
+
+    With pinned segments ``0 = s_0 < ... < s_m = K - 1``, segment k in ``[s_j, s_{j+1})`` sits at
+    ``u_k = (k - s_j) / (s_{j+1} - s_j)`` and the last at ``u = 1``; ``DEFAULT_PINS`` give ``k / (K - 1)``,
+    bit-identical to ``torch.linspace(0, 1, K)``. ``like`` holds ``dtype`` and ``device``.
+    """
+    K = int(num_segments)
+    stops = sorted(normalize_pins(DEFAULT_PINS if pins is None else pins, K))
+    if not stops or stops[0] != 0 or stops[-1] != K - 1:
+        raise ValueError(f"`pins` must pin the first and the last segment (0 and {K - 1}) to cut the segments "
+                         f"into intervals, got pins at {stops}.")
+    pieces = [torch.linspace(0.0, 1.0, b - a + 1, **like)[:-1] for a, b in zip(stops, stops[1:])]
+    return torch.cat(pieces + [torch.ones(1, **like)])
+
+
+def segment_conditions(
+    null: torch.Tensor,
+    num_segments: int,
+    source: torch.Tensor | None = None,
+    target: torch.Tensor | None = None,
+    timeline: Sequence[Waypoint] | None = None,
+    per_segment: bool | None = None,
+    device: torch.device | str | None = None,
+) -> SegmentConditions:
+    """Per-segment conditions and pins from ``source``/``target`` or from a ``timeline`` (not both).
+
+    Args:
+        null: the unconditional condition; a leading K axis gives each segment its own.
+        num_segments: K >= 2.
+        source: the condition of the first segment (pins ``DEFAULT_PINS``).
+        target: the condition of the last segment.
+        timeline: ``[(condition, segment_index), ...]`` waypoints (module docstring); conditions have the
+            layout of ``null``.
+        per_segment: whether conditions carry a leading K axis; None infers it (see :func:`stack_conditions`).
+        device: where the conditions go.
+
+    Returns:
+        :class:`SegmentConditions` with (K, *S) null, source and target conditions and normalised pins.
+    """
+    K = int(num_segments)
+    if timeline is None:
+        if source is None or target is None:
+            raise ValueError("pass `source` and `target`, or a `timeline` of (condition, segment_index) waypoints.")
+        conds = stack_conditions({"null": null, "source": source, "target": target}, K, per_segment, device)
+        return SegmentConditions(*conds, pins=normalize_pins(DEFAULT_PINS, K))
+    if source is not None or target is not None:
+        raise ValueError("`timeline` replaces `source` and `target`: pass either the pair or the timeline, not both.")
+    conditions, indices = _split_timeline(timeline)
+    intervals = segment_intervals(indices, K)
+    named = {"null": null, **{f"timeline[{j}]": c for j, c in enumerate(conditions)}}
+    null_c, *waypoints = stack_conditions(named, K, per_segment, device)
+    waypoints = torch.stack(waypoints)  # (J, K, *S)
+    j, k = intervals.to(waypoints.device), torch.arange(K, device=waypoints.device)
+    return SegmentConditions(null_c, waypoints[j, k], waypoints[j + 1, k], pins=timeline_pins(indices, K))
+
+
+def stack_conditions(conds: Mapping[str, torch.Tensor], num_segments: int, per_segment: bool | None,
+                     device) -> list[torch.Tensor]:
+    """Each named condition as (K, *S): shared ones are repeated, per-segment ones (leading K axis) kept.
+
+    With ``per_segment=None`` a condition counts as per-segment when it has one more dimension than the
+    smallest of them and that dimension is K.
+    """
+    tensors = {name: torch.as_tensor(c, device=device) for name, c in conds.items()}
+    min_dim = min(c.dim() for c in tensors.values())
+    out = []
+    for name, c in tensors.items():
+        segmented = per_segment if per_segment is not None else (c.dim() == min_dim + 1 and c.shape[0] == num_segments)
+        if segmented:
+            if c.dim() == 0 or c.shape[0] != num_segments:
+                raise ValueError(f"per-segment `{name}` must have a leading axis of {num_segments} segments, "
+                                 f"got shape {tuple(c.shape)}.")
+            out.append(c)
+        else:
+            out.append(c.unsqueeze(0).expand((num_segments,) + c.shape))
+    base = {tuple(c.shape[1:]) for c in out}
+    if len(base) != 1:
+        raise ValueError(f"the conditions ({', '.join(tensors)}) must share one shape per segment, got {sorted(base)}.")
+    return out
+
+
+def _split_timeline(timeline: Sequence[Waypoint]) -> tuple[list[torch.Tensor], list[int]]:
+    """Conditions and segment indices of ``[(condition, segment_index), ...]``, refusing other entries."""
+    waypoints = list(timeline)
+    for j, waypoint in enumerate(waypoints):
+        if not (isinstance(waypoint, (tuple, list)) and len(waypoint) == 2):
+            size = f" of length {len(waypoint)}" if isinstance(waypoint, (tuple, list)) else ""
+            raise ValueError(f"`timeline[{j}]` must be a (condition, segment_index) pair, "
+                             f"got {type(waypoint).__name__}{size}.")
+    return [c for c, _ in waypoints], [s for _, s in waypoints]
