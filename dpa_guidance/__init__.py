@@ -4,8 +4,9 @@ from importlib.metadata import PackageNotFoundError, version
 
 from .energy import MixingProblem
 from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
+from .known import KnownFrames
 from .presets import SamplingPreset, edge_preset, edge_scheduler
-from .sampling import LongRangeSampler, SampleResult, assemble_segments, slice_windows
+from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule
 from .solvers import solve_adam, solve_exact
 from .timeline import SegmentConditions, segment_conditions
@@ -17,12 +18,14 @@ except PackageNotFoundError:  # pragma: no cover - source tree without install
 
 __all__ = [
     "ControlEnergyGuidance",
+    "KnownFrames",
     "LongRangeSampler",
     "MixingProblem",
     "SampleResult",
     "SegmentConditions",
     "SamplingPreset",
     "ScheduleGuidance",
+    "StreamedSegment",
     "TransitionGuidance",
     "assemble_segments",
     "cosine_schedule",

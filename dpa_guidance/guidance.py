@@ -72,7 +72,7 @@ from .energy import (
 )
 from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
 from .solvers import initial_weights, solve_adam, solve_exact
-from .timeline import segment_positions
+from .timeline import resolve_positions, segment_positions
 
 if TYPE_CHECKING:
     from diffusers.modular_pipelines.modular_pipeline import BlockState
@@ -191,6 +191,9 @@ class TransitionGuidance(BaseGuidance):
 
     Subclasses implement :meth:`choose_weights` and :meth:`required_predictions`. ``pins`` arguments are
     ``{segment: weight}`` (default ``DEFAULT_PINS``; a timeline's from :func:`~dpa_guidance.timeline.timeline_pins`).
+    ``positions`` arguments (K,) place each segment in [0, 1] for the ramp init, the prior's reference and the
+    schedules (default :func:`~dpa_guidance.timeline.segment_positions` of the pins; a streamed window gives
+    its slice of the global positions, :meth:`~dpa_guidance.sampling.LongRangeSampler.stream`).
     """
 
     _input_predictions = ["pred_cond_source", "pred_cond_target", "pred_uncond"]
@@ -223,17 +226,22 @@ class TransitionGuidance(BaseGuidance):
         return step_energy_scale(self.config.energy_weighting, level, level_next, noise_std)
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
-                      guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0, pins=None) -> MixingProblem:
-        """The :class:`MixingProblem` of one step with this guidance's weights of the objective."""
+                      guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0, pins=None,
+                      positions=None) -> MixingProblem:
+        """The :class:`MixingProblem` of one step with this guidance's weights of the objective.
+
+        ``positions`` (K,) place the segments for the prior's reference weights (default: from ``pins``).
+        """
+        pins = DEFAULT_PINS if pins is None else pins
         return MixingProblem(
             x_t, uncond, source, target, alpha_bar=alpha_bar, sigma=sigma, prediction_type=prediction_type,
             guidance_scale=guidance_scale, overlap=overlap, lam=self.config.lam,
             energy_weight=self.config.energy_weight, energy_scale=energy_scale,
-            pins=DEFAULT_PINS if pins is None else pins, root_channels=root_channels,
-            root_alignment=self.config.root_alignment, **self._problem_options(),
+            pins=pins, root_channels=root_channels, root_alignment=self.config.root_alignment,
+            **self._problem_options(pins, x_t.shape[1], positions),
         )
 
-    def _problem_options(self) -> dict:
+    def _problem_options(self, pins, num_segments, positions) -> dict:
         return {}
 
     def in_interval(self, step: int, num_steps: int) -> bool:
@@ -241,31 +249,33 @@ class TransitionGuidance(BaseGuidance):
         return int(self.config.start * num_steps) <= step < int(self.config.stop * num_steps)
 
     def choose_weights(self, problem: MixingProblem, *, step: int, num_steps: int,
-                       previous: torch.Tensor | None = None, generator: torch.Generator | None = None):
+                       previous: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                       positions: torch.Tensor | None = None):
         """Return ``(w (B, K), diagnostics dict)`` for this step."""
         raise NotImplementedError
 
     def mix(self, x_t: torch.Tensor, uncond: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *,
             levels: StepLevels, prediction_type: str, overlap: int, root_channels: Sequence[int] = (),
             step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
-            generator: torch.Generator | None = None,
-            pins: Mapping[int, float] | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+            generator: torch.Generator | None = None, pins: Mapping[int, float] | None = None,
+            positions: torch.Tensor | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
         """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
 
         Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
         anything. Returns the stitched native prediction, the step's problem and its record.
         """
-        need_source, need_target = (m.to(x_t.device) for m in self.required_predictions(x_t.shape[1], pins))
+        masks = self.required_predictions(x_t.shape[1], pins, positions)
+        need_source, need_target = (m.to(x_t.device) for m in masks)
         source, target = fill_unused(source, target, need_source, need_target)
         s = self.guidance_scale_at(step, num_steps)
         c_t = self.energy_scale(levels.level, levels.level_next, levels.noise_std).expand(x_t.shape[0])
         problem = self.build_problem(
             x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
             root_channels=root_channels, guidance_scale=s, alpha_bar=levels.alpha_bar, sigma=levels.sigma,
-            energy_scale=c_t, pins=pins,
+            energy_scale=c_t, pins=pins, positions=positions,
         )
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
-                                             generator=generator)
+                                             generator=generator, positions=positions)
         prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:]
         energy, overlap_cost, objective = problem.evaluate(w)
         # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
@@ -284,8 +294,8 @@ class TransitionGuidance(BaseGuidance):
         """Refuse a scheduler the configured ``mixing`` cannot step (CFG++: DDIM and DDPM only)."""
         check_mixing(self.config.mixing, scheduler)
 
-    def required_predictions(self, num_segments: int,
-                             pins: Mapping[int, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def required_predictions(self, num_segments: int, pins: Mapping[int, float] | None = None,
+                             positions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(K,) bool masks of the segments that need the source and the target call."""
         raise NotImplementedError
 
@@ -487,22 +497,21 @@ class ControlEnergyGuidance(TransitionGuidance):
         if int(adam_steps) < 0 or not float(adam_lr) > 0:
             raise ValueError(f"`adam_steps` must be >= 0 and `adam_lr` > 0, got {adam_steps}, {adam_lr}.")
 
-    def _problem_options(self) -> dict:
-        return {"pin_weight": self.config.pin_weight, "prior_weight": self.config.prior_weight, "w_ref": None}
-
-    def build_problem(self, *args, **kwargs) -> MixingProblem:
-        """As the base class, with the prior's reference weights from ``reference_schedule`` (per interval)."""
-        problem = super().build_problem(*args, **kwargs)
+    def _problem_options(self, pins, num_segments, positions) -> dict:
+        """Soft pins and the prior, whose reference is ``reference_schedule`` at the segments' positions."""
+        w_ref = None
         if self.config.prior_weight > 0:
-            u = segment_positions(problem.pins, problem.num_segments, dtype=torch.float64)
-            problem.w_ref = apply_schedule(self.config.reference_schedule, u)
-        return problem
+            u = resolve_positions(pins, num_segments, positions, dtype=torch.float64)
+            w_ref = apply_schedule(self.config.reference_schedule, u)
+        return {"pin_weight": self.config.pin_weight, "prior_weight": self.config.prior_weight, "w_ref": w_ref}
 
     def init_weights(self, batch_size: int, num_segments: int, generator=None, *,
-                     pins: Mapping[int, float] | None = None, **like) -> torch.Tensor:
-        """The configured ``init`` as (B, K), before pins are applied (``"ramp"`` runs per interval of ``pins``)."""
+                     pins: Mapping[int, float] | None = None, positions: torch.Tensor | None = None,
+                     **like) -> torch.Tensor:
+        """The configured ``init`` as (B, K), before pins are applied (``"ramp"``: the segments' ``positions``)."""
         if self.config.init == "ramp":
-            return segment_positions(pins, num_segments, **like).expand(batch_size, num_segments).clone()
+            u = resolve_positions(pins, num_segments, positions, **like)
+            return u.expand(batch_size, num_segments).clone()
         if self.config.init == "constant":
             return torch.full((batch_size, num_segments), 0.5, **like)
         device = like.get("device")
@@ -512,13 +521,14 @@ class ControlEnergyGuidance(TransitionGuidance):
         lo, hi = self.config.bounds
         return (lo + (hi - lo) * u).to(device)
 
-    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None):
+    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
         """Solve the step's problem from the initial (or previous) weights."""
         like = dict(dtype=problem.p0.dtype, device=problem.p0.device)
         if self.config.warm_start and previous is not None:
             init = previous.to(**like)
         else:
-            init = self.init_weights(problem.batch_size, problem.num_segments, generator, pins=problem.pins, **like)
+            init = self.init_weights(problem.batch_size, problem.num_segments, generator, pins=problem.pins,
+                                     positions=positions, **like)
         if not (self._enabled and self.in_interval(step, num_steps)):  # _enabled: diffusers' enable()/disable()
             return initial_weights(problem, init, tuple(self.config.bounds)), {"optimised": False}
         bounds = tuple(self.config.bounds)
@@ -529,8 +539,8 @@ class ControlEnergyGuidance(TransitionGuidance):
                                  return_info=True)
         return w, {"optimised": True, **info}
 
-    def required_predictions(self, num_segments, pins=None):
-        """Hard pins at 0 need no target call, hard pins at 1 no source call."""
+    def required_predictions(self, num_segments, pins=None, positions=None):
+        """Hard pins at 0 need no target call, hard pins at 1 no source call (``positions`` play no part)."""
         need_source = torch.ones(num_segments, dtype=torch.bool)
         need_target = torch.ones(num_segments, dtype=torch.bool)
         if self.config.pin_weight is None:
@@ -577,18 +587,20 @@ class ScheduleGuidance(TransitionGuidance):
             name = CUSTOM_SCHEDULE_PREFIX + getattr(schedule, "__qualname__", type(schedule).__name__)
         self.register_to_config(schedule=name)
 
-    def weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None, **like) -> torch.Tensor:
-        """The schedule's fixed weights (K,), per interval between the ``pins`` (default: over all segments)."""
-        return apply_schedule(self._schedule, segment_positions(pins, num_segments, **like))
+    def weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None,
+                positions: torch.Tensor | None = None, **like) -> torch.Tensor:
+        """The schedule's fixed weights (K,) at the segments' ``positions`` (default: per interval of ``pins``)."""
+        return apply_schedule(self._schedule, resolve_positions(pins, num_segments, positions, **like))
 
-    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None):
+    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
         """The fixed schedule, whatever the state."""
-        w = self.weights(problem.num_segments, pins=problem.pins, dtype=problem.p0.dtype, device=problem.p0.device)
+        w = self.weights(problem.num_segments, pins=problem.pins, positions=positions, dtype=problem.p0.dtype,
+                         device=problem.p0.device)
         return w.expand(problem.batch_size, -1).clone(), {"optimised": False}
 
-    def required_predictions(self, num_segments, pins=None):
+    def required_predictions(self, num_segments, pins=None, positions=None):
         """Segments at weight 0 need no target call, at weight 1 no source call."""
-        w = self.weights(num_segments, pins=pins, dtype=torch.float64)
+        w = self.weights(num_segments, pins=pins, positions=positions, dtype=torch.float64)
         return w != 1.0, w != 0.0
 
 

@@ -15,21 +15,24 @@ copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
 The segments travel from ``source`` to ``target``, or along a ``timeline`` of waypoints through more
 than two domains (:mod:`dpa_guidance.timeline`). The guidance's ``mixing`` picks the update: ``"cfg"``
 steps with the mixed prediction, ``"cfg++"`` re-noises with the unconditional eps (:mod:`dpa_guidance.cfgpp`).
+``known`` frames continue a given motion (RePaint-style replacement after every step, :mod:`dpa_guidance.known`);
+:meth:`LongRangeSampler.stream` generates an open-ended sequence window by window on top of them.
 """
 
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import torch
-from tqdm.auto import trange
+from tqdm.auto import tqdm, trange
 
 from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
 from .energy import stitch_overlaps
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
-from .timeline import Waypoint, segment_conditions
+from .known import KnownFrames, impose_known
+from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -48,6 +51,15 @@ class SampleResult:
     guidance_scale: torch.Tensor  # (steps,) the CFG weight of each step
     timesteps: torch.Tensor  # (steps,)
     diagnostics: list[dict] = field(default_factory=list)  # solver diagnostics per step
+
+
+@dataclass
+class StreamedSegment:
+    """One committed segment of :meth:`LongRangeSampler.stream`."""
+
+    index: int  # the segment's place in the whole sequence, 0 .. K - 1
+    segment: torch.Tensor  # (B, L, *F) the final segment; its first o frames are the previous one's last o
+    weights: torch.Tensor  # (steps, B) its mixing weight at each step of its window
 
 
 def assemble_segments(segments: torch.Tensor, overlap: int) -> torch.Tensor:
@@ -151,6 +163,7 @@ class LongRangeSampler:
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float32,
         timeline: Sequence[Waypoint] | None = None,
+        known: KnownFrames | None = None,
     ) -> SampleResult:
         """Run the reverse process and return the segments, the long sequence and per-step records.
 
@@ -176,29 +189,126 @@ class LongRangeSampler:
                 with strictly increasing indices from 0 to K - 1 (``-1``: the last segment); each segment
                 mixes the pair of waypoints around it, waypoint segments are pinned to their condition
                 (:mod:`dpa_guidance.timeline`). Two waypoints at 0 and K - 1 equal ``source``/``target``.
+            known: :class:`~dpa_guidance.known.KnownFrames`, clean values of some frames (values (B or 1, K, L,
+                *F), mask (K, L)), e.g. ``KnownFrames.from_sequence(clip, K, L, o)`` for the first frames of the
+                sequence: after every step they are replaced by the values noised to the next level, and
+                ``result.segments`` holds them exactly (RePaint; :mod:`dpa_guidance.known`). None: nothing known.
         """
-        guidance = ControlEnergyGuidance() if guidance is None else guidance
-        if not isinstance(guidance, TransitionGuidance):
-            raise TypeError("`guidance` must be a ControlEnergyGuidance or ScheduleGuidance, "
-                            f"got {type(guidance).__name__}.")
-        guidance.check_scheduler(self.scheduler)
-        if null is None or num_segments is None:
-            raise ValueError("`null` (the unconditional condition) and `num_segments` are required.")
-        K, B, N = int(num_segments), int(batch_size), int(num_inference_steps)
-        if K < 2:
-            raise ValueError(f"`num_segments` must be >= 2 (source and target), got {num_segments}.")
-        if B < 1:
-            raise ValueError(f"`batch_size` must be >= 1, got {batch_size}.")
-        if N < 1:
-            raise ValueError(f"`num_inference_steps` must be >= 1, got {num_inference_steps}.")
-        if not eta >= 0:
-            raise ValueError(f"`eta` must be >= 0, got {eta}.")
+        guidance = _check_guidance(guidance, self.scheduler)
+        K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
         shape = (B, K, self.segment_length) + _feature_shape(feature_dim)
+        if known is not None:
+            if not isinstance(known, KnownFrames):
+                raise TypeError(f"`known` must be a KnownFrames (values, mask), got {type(known).__name__}.")
+            known.check(shape, self.overlap)
         x = self._initial_state(shape, latents, generator, device, dtype)
         conds = segment_conditions(null, K, source, target, timeline, per_segment, x.device)
-        need_source, need_target = (m.to(x.device) for m in guidance.required_predictions(K, conds.pins))
+        return self._denoise(x, conds, guidance, N, eta, generator, known=known, callback=callback,
+                             progress=progress)
 
-        self.scheduler.set_timesteps(N, device=x.device)
+    def stream(
+        self,
+        source: torch.Tensor | None = None,
+        target: torch.Tensor | None = None,
+        null: torch.Tensor | None = None,
+        num_segments: int | None = None,
+        window_segments: int = 4,
+        commit_segments: int = 1,
+        batch_size: int = 1,
+        feature_dim: int | Sequence[int] = (),
+        guidance: TransitionGuidance | None = None,
+        num_inference_steps: int = 50,
+        eta: float = 0.0,
+        generator: torch.Generator | None = None,
+        per_segment: bool | None = None,
+        progress: bool = True,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+        timeline: Sequence[Waypoint] | None = None,
+    ) -> Iterator[StreamedSegment]:
+        """Generate an open-ended sequence window by window, yielding every segment as soon as it is final.
+
+        A window of ``W = window_segments`` consecutive segments is denoised with :meth:`sample`'s loop; its
+        first ``C = commit_segments`` segments are then committed (yielded) and the next window starts at the
+        first uncommitted segment, with fresh noise. Its first segment's first ``o`` frames are the last
+        committed segment's last ``o`` frames, held as known frames (:mod:`dpa_guidance.known`), so committed
+        segments join exactly on their overlaps; the window's other ``W - C`` segments are look-ahead, re-made
+        by the next window. The last window holds the remaining segments and commits them all. The state,
+        the model batch and the records are those of one window, whatever ``num_segments``; the caller keeps
+        what it needs (``assemble_segments(torch.stack([s.segment for s in segments], 1), o)``).
+
+        Conditions and weights follow the global layout: each window takes its segments' conditions, the
+        pins that fall in it (the source pin in the first window, the target pin in the last, a timeline's
+        waypoints where they fall) and its segments' global positions (:func:`dpa_guidance.timeline.
+        segment_positions`) for the ramp init, the prior and the schedules. A window that holds every segment
+        is exactly :meth:`sample`. With ``o = 0`` windows are independent (nothing is shared to hold).
+
+        Args:
+            source: the source condition, as in :meth:`sample`; a leading K axis holds all K segments'.
+            target: the target condition, same layout.
+            null: the unconditional condition, same layout (required).
+            num_segments: K >= 2 segments of the whole sequence (required).
+            window_segments: W >= 2, segments denoised together.
+            commit_segments: C, segments committed per window, ``1 <= C <= W - 1`` (default 1: each
+                window looks W - 1 segments ahead; the cost per segment is W / C windows' segments).
+            batch_size: B.
+            feature_dim: trailing feature shape F.
+            guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
+            num_inference_steps: denoising steps of every window (>= 1).
+            eta: DDIM noise, as in :meth:`sample`.
+            generator: draws every window's noise, so a seed reproduces the stream.
+            per_segment: whether conditions carry a leading K axis (None infers it).
+            progress: show a tqdm bar over the committed segments.
+            device: where the state lives (default CPU).
+            dtype: the state's dtype.
+            timeline: waypoints over the whole sequence instead of ``source`` and ``target``, as in :meth:`sample`.
+
+        Yields:
+            :class:`StreamedSegment` for segments 0, 1, ..., K - 1 in order.
+        """
+        guidance = _check_guidance(guidance, self.scheduler)
+        K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
+        W, C = int(window_segments), int(commit_segments)
+        if W < 2:
+            raise ValueError(f"`window_segments` must be >= 2, got {window_segments}.")
+        if not 1 <= C <= W - 1:
+            raise ValueError(f"`commit_segments` must satisfy 1 <= commit_segments <= window_segments - 1 = {W - 1}, "
+                             f"got {commit_segments}.")
+        like = torch.empty(0, device=device, dtype=dtype)
+        conds = segment_conditions(null, K, source, target, timeline, per_segment, like.device)
+        features = _feature_shape(feature_dim)
+        return self._stream(conds, K, W, C, (B,) + features, guidance, N, eta, generator, like, progress)
+
+    # ---------------------------------------------------------------------------------- internals
+    @torch.no_grad()
+    def _stream(self, conds, K, W, C, batch_features, guidance, N, eta, generator, like, progress):
+        """The windows of :meth:`stream` (arguments checked there)."""
+        positions = segment_positions(conds.pins, K, dtype=torch.float64)
+        L, o = self.segment_length, self.overlap
+        tail, start = None, 0
+        with tqdm(total=K, disable=not progress, desc="streaming") as bar:
+            while start < K:
+                size = min(W, K - start)
+                commit = size if start + W >= K else C
+                shape = batch_features[:1] + (size, L) + batch_features[1:]
+                x = self._initial_state(shape, None, generator, like.device, like.dtype)
+                known = None if tail is None or o == 0 else KnownFrames.from_sequence(tail, size, L, o)
+                window = window_conditions(conds, start, size)
+                result = self._denoise(x, window, guidance, N, eta, generator, known=known,
+                                       positions=None if size == K else positions[start:start + size])
+                for j in range(commit):
+                    yield StreamedSegment(start + j, result.segments[:, j].clone(), result.weights[:, :, j].clone())
+                    bar.update()
+                tail = result.segments[:, commit - 1, L - o:].clone()
+                start += commit
+
+    def _denoise(self, x, conds: SegmentConditions, guidance, num_inference_steps, eta, generator, known=None,
+                 positions=None, callback=None, progress=False) -> SampleResult:
+        """The reverse process from the stitched initial state x (B, K, L, *F); arguments checked by the caller."""
+        K = x.shape[1]
+        masks = guidance.required_predictions(K, conds.pins, positions)
+        need_source, need_target = (m.to(x.device) for m in masks)
+        self.scheduler.set_timesteps(num_inference_steps, device=x.device)
         timesteps = self.scheduler.timesteps
         step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
         records = []
@@ -210,11 +320,16 @@ class LongRangeSampler:
                 x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
                 root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
                 previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
+                positions=positions,
             )
             if noise_in_step:
-                step_kwargs["variance_noise"] = stitch_overlaps(_randn(shape, generator, x), self.overlap)
+                step_kwargs["variance_noise"] = stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
             model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
             x = self.scheduler.step(model_output, t, sample, **step_kwargs).prev_sample
+            if known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
+                last = i == len(timesteps) - 1
+                noise = None if last else stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
+                x = impose_known(x, known, None if last else levels.level_next, noise)
             x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
             records.append(record)
             if callback is not None:
@@ -222,7 +337,6 @@ class LongRangeSampler:
                 callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights})
         return SampleResult(segments=x, sequence=assemble_segments(x, self.overlap), **stack_records(records))
 
-    # ---------------------------------------------------------------------------------- internals
     def _initial_state(self, shape, latents, generator, device, dtype) -> torch.Tensor:
         if latents is not None:
             if tuple(latents.shape) != shape:
@@ -277,6 +391,32 @@ class LongRangeSampler:
         if not torch.isfinite(out).all():
             raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
         return out.to(x.dtype)
+
+
+def _check_guidance(guidance: TransitionGuidance | None, scheduler) -> TransitionGuidance:
+    """The guidance (default :class:`ControlEnergyGuidance`), refused if it is not one or cannot step ``scheduler``."""
+    guidance = ControlEnergyGuidance() if guidance is None else guidance
+    if not isinstance(guidance, TransitionGuidance):
+        raise TypeError("`guidance` must be a ControlEnergyGuidance or ScheduleGuidance, "
+                        f"got {type(guidance).__name__}.")
+    guidance.check_scheduler(scheduler)
+    return guidance
+
+
+def _check_counts(null, num_segments, batch_size, num_inference_steps, eta) -> tuple[int, int, int]:
+    """``(K, B, N)`` after refusing a missing null or segment count, K < 2, B < 1, N < 1 and eta < 0."""
+    if null is None or num_segments is None:
+        raise ValueError("`null` (the unconditional condition) and `num_segments` are required.")
+    K, B, N = int(num_segments), int(batch_size), int(num_inference_steps)
+    if K < 2:
+        raise ValueError(f"`num_segments` must be >= 2 (source and target), got {num_segments}.")
+    if B < 1:
+        raise ValueError(f"`batch_size` must be >= 1, got {batch_size}.")
+    if N < 1:
+        raise ValueError(f"`num_inference_steps` must be >= 1, got {num_inference_steps}.")
+    if not eta >= 0:
+        raise ValueError(f"`eta` must be >= 0, got {eta}.")
+    return K, B, N
 
 
 def _feature_shape(feature_dim) -> tuple[int, ...]:

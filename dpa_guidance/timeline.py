@@ -89,6 +89,33 @@ def segment_positions(pins: Mapping[int, float] | None, num_segments: int, **lik
     return torch.cat(pieces + [torch.ones(1, **like)])
 
 
+def resolve_positions(pins: Mapping[int, float] | None, num_segments: int, positions: torch.Tensor | None = None,
+                      **like) -> torch.Tensor:
+    """``positions`` (K,) checked and cast to ``like``, or :func:`segment_positions` of ``pins`` when None."""
+    K = int(num_segments)
+    if positions is None:
+        return segment_positions(pins, K, **like)
+    positions = torch.as_tensor(positions)
+    if tuple(positions.shape) != (K,) or not torch.isfinite(positions).all():
+        raise ValueError(f"`positions` must be ({K},) finite segment positions, got shape {tuple(positions.shape)}.")
+    return positions.to(**like)
+
+
+def window_conditions(conds: SegmentConditions, start: int, size: int) -> SegmentConditions:
+    """The conditions of segments ``start .. start + size - 1`` of a longer layout, with the pins that fall there.
+
+    Pins keep their values, re-indexed from the window's first segment; a window may hold no pin at all. Give
+    the guidance the window's slice of the global :func:`segment_positions` as ``positions``, so that its
+    initial weights and schedules follow the global layout.
+    """
+    K = conds.null.shape[0]
+    if not (0 <= int(start) and 1 <= int(size) and int(start) + int(size) <= K):
+        raise ValueError(f"a window of {size} segments from segment {start} must lie within the {K} segments.")
+    window = slice(int(start), int(start) + int(size))
+    pins = {k - window.start: w for k, w in conds.pins.items() if window.start <= k < window.stop}
+    return SegmentConditions(conds.null[window], conds.source[window], conds.target[window], pins)
+
+
 def segment_conditions(
     null: torch.Tensor,
     num_segments: int,

@@ -3,9 +3,11 @@
 Subcommands: ``classes``, ``transition``, ``compare`` (evaluation, `dpa_edge.evaluate`), ``train``
 (`dpa_edge.train`) and ``demo``. Sampling is EDGE's own long-form sampler (`edge_sampling_preset`: DDIM,
 cosine schedule, eta 1, overlap L/2, eps re-derived from the clipped x0) with the model's segment length;
-only the mixing weights differ between methods. Mistakes a person can make (an unknown class, method or
-file type, a bad model directory, fewer than 2 segments, 0 steps) end with a message, a non-zero exit code
-and no output file.
+only the mixing weights differ between methods. ``transition`` goes from ``--source`` to ``--target`` or along
+a ``--timeline`` of classes at segment indices (``everyday:0,dance:4,martial:8``), and may ``--continue-from`` a
+motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames). Mistakes a person can
+make (an unknown class, method or file type, a bad model directory or clip, a malformed timeline, fewer than 2
+segments, 0 steps) end with a message, a non-zero exit code and no output file.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch
 
 from dpa_edge.assembly import AssembledMotion, assemble_motion
+from dpa_edge.continuation import CLIP_EXTENSIONS, Clip, clip_features, clip_known_frames, continue_clip, read_clip
 from dpa_edge.export import (
     MOTION_EXTENSIONS,
     SUPPORTED_EXTENSIONS,
@@ -32,10 +35,11 @@ from dpa_edge.export import (
     write_video,
 )
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
-from dpa_edge.representation import sampler_root_channels
+from dpa_edge.representation import num_joints_from_features, sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 from dpa_guidance import SampleResult
 from dpa_guidance.guidance import TransitionGuidance
+from dpa_guidance.timeline import check_timeline_indices
 
 if TYPE_CHECKING:  # matplotlib is imported only when something is rendered
     from dpa_edge.render import Panel
@@ -51,6 +55,9 @@ __all__ = [
     "load_motion_model",
     "main",
     "make_guidance",
+    "format_timeline",
+    "parse_timeline",
+    "resolve_segments",
 ]
 
 METHODS = ("mdpa", "mdpa-adam", "linear", "sigmoid", "sine")
@@ -66,6 +73,7 @@ DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
 DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
 
 DEFAULT_SEGMENTS, DEFAULT_STEPS, DEFAULT_GUIDANCE_SCALE = 6, 50, 2.0
+TIMELINE_EXAMPLE = "everyday:0,dance:4,martial:8"
 
 
 class UsageError(ValueError):
@@ -139,6 +147,9 @@ class Transition:
     guidance_scale: float | str
     lam: float
     wall_time: float
+    timeline: tuple[tuple[str, int], ...] | None = None  # (class, segment) waypoints, when not source -> target
+    continued_from: str | None = None  # the clip whose last `known_frames` frames start the motion
+    known_frames: int = 0
 
     @property
     def num_segments(self) -> int:
@@ -166,54 +177,129 @@ class Transition:
             "objective": result.objective[:, 0], "timesteps": result.timesteps, "class_names": np.array(self.classes),
             "source": self.source, "target": self.target, "method": self.method, "seed": self.seed,
             "segment_length": self.segment_length, "overlap": self.overlap, "guidance_scale": str(self.guidance_scale),
-            "lam": self.lam, "frame_weights": self.frame_weights(),
+            "lam": self.lam, "frame_weights": self.frame_weights(), "known_frames": self.known_frames,
+            **({} if self.timeline is None else {"timeline": format_timeline(self.timeline)}),
+            **({} if self.continued_from is None else {"continued_from": self.continued_from}),
         }  # fmt: skip
+
+
+def parse_timeline(text: str) -> list[tuple[str, int]]:
+    """``"everyday:0,dance:4"`` -> ``[("everyday", 0), ("dance", 4)]``; a UsageError if it is malformed.
+
+    Only the syntax is checked here: class names by `class_id`, the indices by the core's
+    `dpa_guidance.timeline.check_timeline_indices` (first 0, strictly increasing, last K - 1).
+    """
+    waypoints = []
+    for entry in text.split(","):
+        name, colon, index = entry.strip().rpartition(":")
+        if not (colon and name.strip() and index.strip().isdigit()):
+            raise UsageError(f"--timeline entry {entry.strip()!r} must be CLASS:SEGMENT with a segment number >= 0, "
+                             f"e.g. {TIMELINE_EXAMPLE}")
+        waypoints.append((name.strip(), int(index)))
+    if len(waypoints) < 2:
+        raise UsageError(f"--timeline needs at least 2 waypoints (CLASS:SEGMENT, comma-separated, e.g. "
+                         f"{TIMELINE_EXAMPLE}), got {text!r}")
+    return waypoints
+
+
+def format_timeline(timeline: Sequence[tuple[str, int]]) -> str:
+    """``[("everyday", 0), ("dance", 4)]`` -> ``"everyday:0,dance:4"`` (the inverse of `parse_timeline`)."""
+    return ",".join(f"{name}:{index}" for name, index in timeline)
+
+
+def resolve_segments(source: str | None, target: str | None, timeline: Sequence[tuple[str, int]] | None,
+                     num_segments: int | None) -> int:
+    """K: ``num_segments`` (default `DEFAULT_SEGMENTS`) for source -> target, a timeline's last index + 1.
+
+    Raises:
+        UsageError: for both or neither of the pair and the timeline, a timeline whose indices are not
+            0 = s_0 < s_1 < ..., or a ``num_segments`` that disagrees with the timeline.
+    """
+    if timeline is not None and (source is not None or target is not None):
+        raise UsageError("--timeline replaces --source and --target: give either the pair or the timeline")
+    if timeline is None:
+        if source is None or target is None:
+            raise UsageError(f"give --source and --target, or --timeline (e.g. {TIMELINE_EXAMPLE})")
+        return DEFAULT_SEGMENTS if num_segments is None else num_segments
+    indices = [index for _, index in timeline]
+    try:  # with K = max + 1 every index is in range, so the core names what is wrong with their order
+        check_timeline_indices(indices, max(indices) + 1)
+    except (TypeError, ValueError) as error:
+        raise UsageError(f"--timeline {format_timeline(timeline)!r}: {error}") from None
+    last = indices[-1]
+    if num_segments is not None and num_segments != last + 1:
+        raise UsageError(f"--timeline ends at segment {last}, so --segments must be {last + 1} (or left out), "
+                         f"got {num_segments}")
+    return last + 1
 
 
 def generate_transition(
     motion_model: PretrainedModel,
-    source: str,
-    target: str,
+    source: str | None,
+    target: str | None,
     method: str = "mdpa",
-    num_segments: int = DEFAULT_SEGMENTS,
+    num_segments: int | None = None,
     num_inference_steps: int = DEFAULT_STEPS,
     seed: int = 0,
     guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE,
     lam: float | None = None,
     progress: bool = True,
+    timeline: Sequence[tuple[str, int]] | None = None,
+    continue_from: Clip | str | Path | None = None,
 ) -> Transition:
-    """Sample one source-to-target transition with EDGE's sampler and the given mixing method.
+    """Sample one transition with EDGE's sampler and the given mixing method.
 
     Args:
         motion_model: from `load_motion_model`.
-        source: the class the motion starts in.
-        target: the class it ends in.
+        source: the class the motion starts in (None with `timeline`).
+        target: the class it ends in (None with `timeline`).
         method: one of `METHODS`.
-        num_segments: K >= 2 segments of the model's length, overlapping by half.
+        num_segments: K >= 2 segments of the model's length, overlapping by half; None: `DEFAULT_SEGMENTS`,
+            or with `timeline` its last index + 1 (the only number allowed with it).
         num_inference_steps: DDIM steps >= 1.
         seed: seeds the initial and per-step noise (same seed, same noise for every method).
         guidance_scale: CFG weight (or ``"edge_ramp"``).
         lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.evaluate.DEFAULT_MDPA`).
         progress: show a progress bar.
+        timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
+            0 = s_0 < s_1 < ... (`dpa_guidance.timeline`); the motion passes through every class in turn.
+        continue_from: a clip (or its file, `dpa_edge.continuation.read_clip`) to continue: its last frames
+            (up to one segment) are known frames, and the motion starts with them on the clip's root path.
     """
+    num_segments = resolve_segments(source, target, timeline, num_segments)
     _check_counts(num_segments, num_inference_steps)
-    source_id, target_id = class_id(motion_model, source), class_id(motion_model, target)
+    if timeline is None:
+        conditions = {"source": torch.tensor(class_id(motion_model, source)),
+                      "target": torch.tensor(class_id(motion_model, target))}  # fmt: skip
+    else:
+        conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index) for name, index in timeline]}
+        source, target = timeline[0][0], timeline[-1][0]
     guidance = make_guidance(method, guidance_scale, lam)
     model = motion_model.model
     preset = edge_sampling_preset(model, root_channels=sampler_root_channels(motion_model.normalizer))
     sampler = preset.sampler
+    known, clip_frames = None, None
+    if continue_from is not None:
+        clip = continue_from if isinstance(continue_from, Clip) else read_clip(continue_from)
+        clip_frames = clip_features(clip, num_joints_from_features(model.config.nfeats), sampler.segment_length)
+        known = clip_known_frames(clip_frames, motion_model.normalizer, num_segments, sampler.segment_length,
+                                  sampler.overlap)  # fmt: skip
     start = time.perf_counter()
     result = sampler.sample(
-        source=torch.tensor(source_id), target=torch.tensor(target_id), null=null_condition(model),
-        num_segments=num_segments, feature_dim=model.config.nfeats, guidance=guidance,
+        null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats, guidance=guidance,
         num_inference_steps=num_inference_steps, eta=preset.eta, generator=torch.Generator().manual_seed(seed),
-        progress=progress,
+        progress=progress, known=known, **conditions,
     )  # fmt: skip
     wall_time = time.perf_counter() - start
     segments = motion_model.normalizer.unnormalize(result.segments[0].to(torch.float32))
+    if clip_frames is not None:
+        segments = continue_clip(segments, clip_frames, sampler.overlap)
     motion = assemble_motion(segments, sampler.overlap)
     return Transition(motion, result, method, source, target, motion_model.classes, seed, sampler.segment_length,
-                      sampler.overlap, guidance_scale, guidance.config.lam, wall_time)  # fmt: skip
+                      sampler.overlap, guidance_scale, guidance.config.lam, wall_time,
+                      None if timeline is None else tuple((name, int(index)) for name, index in timeline),
+                      None if continue_from is None else clip.source,
+                      0 if clip_frames is None else clip_frames.shape[0])  # fmt: skip
 
 
 def _check_counts(num_segments: int, num_inference_steps: int) -> None:
@@ -267,17 +353,22 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         check_extension(out)
     except ValueError as error:
         raise UsageError(str(error)) from None
-    check_method(args.method)  # refuse an unknown method before loading anything
-    _check_counts(args.segments, args.steps)
+    check_method(args.method)  # refuse an unknown method, layout or clip before loading anything
+    timeline = None if args.timeline is None else parse_timeline(args.timeline)
+    _check_counts(resolve_segments(args.source, args.target, timeline, args.segments), args.steps)
+    clip = None if args.continue_from is None else read_clip(args.continue_from)
     motion_model = load_motion_model(args.model)
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
-        args.guidance_scale, args.lam, progress=not args.quiet,
+        args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
-        print(f"wrote {written} ({transition.motion.num_frames} frames, {transition.method}, "
-              f"{transition.source} -> {transition.target}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
+        layout = (f"{transition.source} -> {transition.target}" if transition.timeline is None
+                  else format_timeline(transition.timeline))
+        continued = f", the first {transition.known_frames} from {transition.continued_from}" if clip else ""
+        print(f"wrote {written} ({transition.motion.num_frames} frames{continued}, {transition.method}, {layout}, "
+              f"{transition.wall_time:.1f} s sampling)")  # fmt: skip
     return 0
 
 
@@ -407,9 +498,15 @@ def build_parser() -> argparse.ArgumentParser:
     classes.set_defaults(run=_cmd_classes)
 
     transition = commands.add_parser("transition", help="sample a source-to-target transition and save it")
-    transition.add_argument("--source", required=True, help="class the motion starts in")
-    transition.add_argument("--target", required=True, help="class the motion ends in")
-    transition.add_argument("--segments", type=int, default=DEFAULT_SEGMENTS, help="segments K (default %(default)s)")
+    transition.add_argument("--source", help="class the motion starts in")
+    transition.add_argument("--target", help="class the motion ends in")
+    transition.add_argument("--timeline", help=f"instead of --source/--target, classes at segments: CLASS:SEGMENT,... "
+                                               f"from segment 0, increasing (e.g. {TIMELINE_EXAMPLE})")
+    transition.add_argument("--segments", type=int, help=f"segments K (default {DEFAULT_SEGMENTS}; with --timeline "
+                                                         "its last segment + 1)")
+    transition.add_argument("--continue-from", metavar="CLIP",
+                            help=f"continue this motion ({', '.join(CLIP_EXTENSIONS)}): the output starts with its "
+                                 "last frames")  # fmt: skip
     transition.add_argument("--method", default="mdpa", help=f"one of {', '.join(METHODS)} (default %(default)s)")
     transition.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="denoising steps (default %(default)s)")
     transition.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")

@@ -71,10 +71,13 @@ def _numpy_globals() -> dict[tuple[str, str], Callable[..., Any]]:
     """The only globals a numpy-array pickle needs, under the module names numpy 1 and 2 write."""
     reconstruct = np.array(0).__reduce__()[0]
     scalar = np.float64(0).__reduce__()[0]
+    frombuffer = np.arange(1).__reduce_ex__(5)[0]  # protocol-5 pickles of numpy >= 2 arrays (our own write_pkl)
     allowed = {}
     for module in ("numpy.core.multiarray", "numpy._core.multiarray"):
         allowed[(module, "_reconstruct")] = reconstruct
         allowed[(module, "scalar")] = scalar
+    for module in ("numpy.core.numeric", "numpy._core.numeric"):
+        allowed[(module, "_frombuffer")] = frombuffer
     allowed[("numpy", "ndarray")] = np.ndarray
     allowed[("numpy", "dtype")] = np.dtype
     return allowed
