@@ -105,7 +105,7 @@ def test_transition_pairs_and_guidance_choices():
     with pytest.raises(ValueError, match="`targets`"):
         evaluate.transition_pairs(CLASSES, targets=["everyday"])
     adam = evaluate.make_guidance("mdpa-adam", 2.0)
-    assert adam.config.solver == "adam" and evaluate.make_guidance("mdpa").config.trust_region == 0.1
+    assert adam.config.solver == "adam" and evaluate.make_guidance("mdpa").config.trust_region is None
     assert evaluate.make_guidance("sine").config.schedule == "sine"
     with pytest.raises(ValueError, match="unknown method 'cosine'"):
         evaluate.make_guidance("cosine")
@@ -186,3 +186,149 @@ def test_gradualness_compares_rise_lengths_on_common_pairs():
     assert collapsed["gradual"] is False and collapsed["rise_ratio"] == pytest.approx(2 / 30)
     assert evaluate.gradualness(scores({"a->b": 20.0, "a->c": 10.0}, monotone=False), linear)["gradual"] is False
     assert math.isnan(evaluate.gradualness(scores({"a->b": None}), linear)["rise_ratio"])
+
+
+# the optional rows (issue 9): a three-domain timeline and continuation from a real clip
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["absolute-root", "root-velocity"])
+def extra_run(request):
+    """Linear, M-DPA and both optional rows; the root-velocity run's targets leave a timeline class uncovered."""
+    torch.manual_seed(0)
+    model = DanceDecoder(nfeats=139, seq_len=L, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
+                         cond_feature_dim=None, num_classes=len(CLASSES)).eval()
+    windows = toy_windows()
+    features = motion_to_features(windows.local_rotations, windows.root_positions)
+    normalizer = MinMaxNormalizer.fit(features, root_velocity=request.param)
+    classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    config = evaluate.CompareConfig(num_clips=6, num_segments=3, num_inference_steps=2, batch_size=2,
+                                    mdpa={"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"},
+                                    methods=("linear", "mdpa"), targets=("dance",) if request.param else None,
+                                    timeline=CLASSES, continuation=True)
+    return request.param, evaluate.compare(model, normalizer, CLASSES, windows, classifier, config)
+
+
+def test_compare_adds_the_timeline_and_continuation_rows(extra_run, tmp_path):
+    root_velocity, results = extra_run
+    methods = results["methods"]
+    assert list(methods) == ["linear", "mdpa", "mdpa-timeline", "mdpa-continuation"]
+    for row in evaluate.EXTRA_ROWS:
+        scores = methods[row]
+        assert scores["num_generated"] == 6 == scores["num_gt"]
+        for key in ("fid_k", "fid_m", "div_k", "div_m", "accel_mean", "jerk_var", "seam_percentile", "energy_total"):
+            assert np.isfinite(scores[key]), (row, key)
+        assert np.asarray(scores["weights_per_step"]).shape == (2, 3)
+    timeline = methods["mdpa-timeline"]
+    assert timeline["title"] == "M-DPA timeline (everyday -> dance -> jump)"
+    assert [(p["class"], p["segment"]) for p in timeline["waypoints"]] == [("everyday", 0), ("dance", 1), ("jump", 2)]
+    for point in timeline["waypoints"]:
+        for suffix in ("", "_own"):
+            assert 0.0 <= point["probability" + suffix] <= 1.0 and point["argmax_fraction" + suffix] in (0.0, 0.5, 1.0)
+    assert np.allclose(np.asarray(timeline["weights_per_step"])[:, [0, 2]], [0.0, 1.0])  # waypoints pinned
+    assert timeline["gt"].startswith("its own" if root_velocity else "the comparison's")
+    continuation = methods["mdpa-continuation"]
+    assert continuation["known_frames"] == L
+    assert continuation["known_max_error"] < 1e-5 and continuation["known_max_error_features"] < 1e-6
+    assert 0.0 <= continuation["boundary_seam_percentile"] <= 100.0 and np.isfinite(continuation["boundary_seam_jump"])
+    assert "gradual" in continuation and "gradual" not in timeline
+    config = results["config"]
+    assert config["timeline_row"]["waypoints"] == "everyday:0,dance:1,jump:2" and config["timeline"] == CLASSES
+    assert config["continuation_row"]["clips"] == config["num_sequences"] == 2 and config["continuation"] is True
+    assert set(config["seconds"]) == set(methods)
+    loaded = json.loads(evaluate.write_json(results, tmp_path / "out.json").read_text())
+    assert loaded["methods"]["mdpa-timeline"]["waypoints"][1]["class"] == "dance"
+    table = evaluate.format_table(results)
+    assert "| M-DPA timeline (everyday -> dance -> jump) |" in table and "| M-DPA continuation |" in table
+    assert "waypoint dance at segment 1" in table and "known frames vs clip" in table
+    assert len(evaluate.plot_figures(results, tmp_path / "plots")) == 3
+
+
+def test_optional_rows_leave_the_other_rows_as_they_were(extra_run, tiny_run):
+    root_velocity, results = extra_run
+    if root_velocity:
+        pytest.skip("tiny_run uses the absolute-root normaliser and every target")
+    for method in ("linear", "mdpa"):
+        before, after = tiny_run["methods"][method], results["methods"][method]
+        for key in ("fid_k", "fid_m", "seam_percentile", "target_prob_end", "energy_per_step", "weights_per_step"):
+            assert after[key] == before[key], (method, key)
+    assert results["ground_truth"] == tiny_run["ground_truth"]
+
+
+def test_timeline_waypoints_spacing_and_errors():
+    assert evaluate.timeline_waypoints(("a", "b", "c"), 7) == [("a", 0), ("b", 3), ("c", 6)]
+    assert [s for _, s in evaluate.timeline_waypoints(tuple("abc"), 4)] == [0, 2, 3]  # 0, K//2, K-1
+    assert [s for _, s in evaluate.timeline_waypoints(tuple("abcd"), 7)] == [0, 2, 4, 6]
+    assert evaluate.timeline_waypoints(tuple("abc"), 5, (0, 1, 4)) == [("a", 0), ("b", 1), ("c", 4)]
+    with pytest.raises(ValueError, match="needs 3 to K = 5 class names"):
+        evaluate.timeline_waypoints(tuple("ab"), 5)
+    with pytest.raises(ValueError, match="needs 3 to K = 3 class names"):
+        evaluate.timeline_waypoints(tuple("abcd"), 3)
+    with pytest.raises(ValueError, match=r"unknown timeline class\(es\) \['walk'\]; the model's classes are: everyday"):
+        evaluate.timeline_waypoints(("everyday", "walk", "jump"), 3, classes=CLASSES)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        evaluate.timeline_waypoints(tuple("abc"), 5, (0, 3, 3))
+    with pytest.raises(ValueError, match="sequence of class names, got the string"):
+        evaluate.timeline_waypoints("everyday,dance,jump", 5)
+    with pytest.raises(ValueError, match="one segment per class"):
+        evaluate.timeline_waypoints(tuple("abc"), 5, (0, 4))
+    with pytest.raises(ValueError, match="needs 3 to"):
+        evaluate.CompareConfig(timeline=("everyday", "dance"))
+    with pytest.raises(ValueError, match="`timeline_segments` needs `timeline`"):
+        evaluate.CompareConfig(timeline_segments=(0, 2, 4))
+
+
+def test_parser_takes_timeline_and_continuation(capsys):
+    parse = evaluate.build_parser().parse_args
+    default = evaluate._config_from_args(parse([]))
+    assert default.timeline is None and default.timeline_segments is None and default.continuation is False
+    config = evaluate._config_from_args(parse(["--timeline", "everyday, martial,climb", "--continuation"]))
+    assert config.timeline == ("everyday", "martial", "climb") and config.timeline_segments is None
+    assert config.continuation is True
+    config = evaluate._config_from_args(parse(["--timeline", "everyday:0,martial:1,climb:4"]))
+    assert config.timeline_segments == (0, 1, 4)
+    for bad in ("everyday:0,martial,climb:4", "everyday,,climb", "everyday:x,martial:1,climb:4"):
+        with pytest.raises(SystemExit) as exit_:
+            parse(["--timeline", bad])
+        assert exit_.value.code == 2
+    with pytest.raises(SystemExit) as exit_:  # refused before any model is loaded
+        evaluate.main(["--timeline", "everyday,dance", "--segments", "5"])
+    assert exit_.value.code == 2 and "needs 3 to K = 5 class names" in capsys.readouterr().err
+    parser = evaluate.build_parser()
+    with pytest.raises(SystemExit) as exit_:
+        evaluate._check_timeline_arg(parser, parser.parse_args(["--timeline", "everyday,walk,jump"]), CLASSES)
+    assert exit_.value.code == 2 and "the model's classes are: everyday, dance, jump" in capsys.readouterr().err
+
+
+def test_continuation_clips_come_from_the_gt_rows_half():
+    windows = toy_windows(per_class=24)
+    labels = windows.labels.numpy()
+    reference, second, _ = evaluate.ground_truth_draws(labels, CLASSES, CLASSES, 12, block=6)
+    clips = evaluate.continuation_clips(windows, "everyday", 10, block=6)
+    assert len(set(clips.tolist())) == 10 and set(labels[clips].tolist()) == {0}
+    assert not set(clips.tolist()) & set(reference.tolist())  # never a reference window
+    cycled = evaluate.continuation_clips(windows, "everyday", 30, block=6)
+    assert len(set(cycled.tolist())) == 12 and np.array_equal(cycled[:12], cycled[12:24])
+    assert np.array_equal(evaluate.continuation_clips(windows, "everyday", 10, block=6), clips)
+    with pytest.raises(ValueError, match="no held-out windows of the source class 'walk'"):
+        evaluate.continuation_clips(windows, "walk", 2)
+
+
+class _LengthClassifier:
+    """A stand-in classifier: class 0 for windows of L frames, class 1 for shorter ones."""
+
+    classes = ("long", "short")
+
+    def class_index(self, name):
+        return self.classes.index(name)
+
+    def predict_proba(self, positions):
+        short = float(positions.shape[1] < L)
+        return torch.tensor([[1.0 - short, short]]).expand(positions.shape[0], 2)
+
+
+def test_waypoint_recognition_reads_the_segment_and_its_own_frames():
+    positions = torch.zeros(2, L + 2 * (L // 2), 22, 3)  # K = 3 segments
+    points = evaluate.waypoint_recognition(_LengthClassifier(), positions, [("long", 0), ("short", 2)], L, L // 2)
+    assert points[0] == {"class": "long", "segment": 0, "probability": 1.0, "argmax_fraction": 1.0,
+                         "probability_own": 0.0, "argmax_fraction_own": 0.0}
+    assert points[1]["probability"] == 0.0 and points[1]["argmax_fraction_own"] == 1.0

@@ -24,6 +24,25 @@ GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each proces
 sequences, the main process gathers, scores and writes. Every sequence has its own initial-noise seed; the
 step noise (eta = 1) of a ``sample()`` call is seeded by the call's first sequence, so the results depend on
 the process count and `CompareConfig.batch_size` (how sequences are grouped into calls), and on nothing else.
+
+Two optional rows (issue 9), both M-DPA with the exact solver, the same knobs, sampler, stitching, seeds and N, and
+scored by the same functions as every method:
+
+- ``mdpa-timeline`` (`CompareConfig.timeline`, ``--timeline a,b,c``): every sequence travels through three or more
+  classes, waypoints evenly spaced (0, K//2, K-1 for three) or given (``--timeline a:0,b:3,c:6``). Its GT is the
+  comparison's draw when its classes are among the compared ones, else its own draw balanced over its classes
+  (the row's ``gt`` says which). Plus per waypoint the classifier's mean probability of the waypoint's class on
+  the waypoint's segment and the fraction of sequences whose argmax there is that class (``waypoints``), also on
+  the segment's own last L - o frames (its first o are the previous segment's mix, by hard stitching). Its
+  transition metrics take the first -> last class; it has no gradualness (no linear row of that pair).
+- ``mdpa-continuation`` (`CompareConfig.continuation`, ``--continuation``): the transition pairs as for the other
+  rows, each sequence continuing a real clip: a held-out window of the source class from the GT row's half (disjoint
+  from the reference draw), held as known frames (`dpa_guidance.KnownFrames`) over the whole first segment, as
+  ``dpa-motion transition --continue-from`` does (its last L frames), so generation starts at frame L. So one of
+  the K re-sliced windows of each sequence is the clip itself. Plus the velocity jump at the clip/generation
+  boundary (frame L) as a percentile of the data's distribution (``boundary_*``) and how far the output's known
+  frames are from the clip (``known_max_error``: joint positions in metres, frame-0 root at the horizontal origin;
+  ``known_max_error_features``: in the model's space; the normaliser clips data outside its training range).
 """
 
 from __future__ import annotations
@@ -32,7 +51,7 @@ import argparse
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -54,39 +73,69 @@ from dpa_edge.classifier import (
     window_positions,
 )
 from dpa_edge.data.windows import WindowSet
+from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_positions, sampler_root_channels
+from dpa_edge.representation import (
+    FPS,
+    ROOT_CHANNELS,
+    MinMaxNormalizer,
+    features_to_positions,
+    motion_to_features,
+    num_joints_from_features,
+    sampler_root_channels,
+)
 from dpa_edge.sampling import make_model_fn, null_condition
-from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance, edge_scheduler, slice_windows
+from dpa_guidance import (
+    ControlEnergyGuidance,
+    KnownFrames,
+    LongRangeSampler,
+    ScheduleGuidance,
+    edge_scheduler,
+    slice_windows,
+)
+from dpa_guidance.timeline import check_timeline_indices
 
 __all__ = [
+    "EXTRA_ROWS",
     "FRAME_TIMES",
     "METHODS",
     "CompareConfig",
     "build_parser",
     "clip_classes",
     "compare",
+    "continuation_clips",
     "ground_truth_draws",
     "main",
     "gradualness",
     "make_guidance",
+    "parse_timeline_arg",
     "protocol_counts",
     "seam_frames",
     "seam_metrics",
+    "timeline_waypoints",
     "transition_pairs",
     "velocity_jumps",
+    "waypoint_recognition",
 ]
 
 METHODS = ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")
 LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
-          "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)"}
+          "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)",
+          "mdpa-timeline": "M-DPA timeline", "mdpa-continuation": "M-DPA continuation"}
+EXTRA_ROWS = ("mdpa-timeline", "mdpa-continuation")
+"""The optional rows (`CompareConfig.timeline`, `CompareConfig.continuation`): M-DPA, exact solver."""
+MIN_TIMELINE = 3
+"""A timeline row passes through at least this many classes (two are the ordinary transition rows)."""
+CLIP_SEED_OFFSET = 20_000_003
+"""The continuation row's clips are shuffled by a generator seeded ``seed + CLIP_SEED_OFFSET``."""
 FRAME_TIMES = ("data", "reference")
 SOURCE_CLASS = "everyday"
 GRADUAL_FRACTION = 0.5
 """M-DPA's rise must span at least this fraction of the linear schedule's (the gradualness requirement)."""
-DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.1, "init": "ramp"}
+DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": None, "init": "ramp"}
 """M-DPA's knobs for the evaluation, chosen by ``benchmarks/sweep_mdpa.py`` on the training split of the shipped
-default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults with trust_region 0.1."""
+default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults without the trust region
+(the global minimiser of each step's objective)."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +158,9 @@ class CompareConfig:
         gt_block: consecutive data windows per block of the disjoint GT halves.
         monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
         methods: the methods to run (a subset of `METHODS`).
+        timeline: class names of the ``mdpa-timeline`` row (3 to K of them; None: no such row).
+        timeline_segments: their waypoint segments (default evenly spaced, `timeline_waypoints`).
+        continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
     """
 
     num_clips: int = 1000
@@ -128,6 +180,9 @@ class CompareConfig:
     gt_block: int = 6
     monotone_tolerance: float = 0.1
     methods: tuple[str, ...] = METHODS
+    timeline: tuple[str, ...] | None = None
+    timeline_segments: tuple[int, ...] | None = None
+    continuation: bool = False
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -144,6 +199,10 @@ class CompareConfig:
         if extra:
             raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ warm_start, prior_weight, energy_weight), "
                              f"got {extra}")
+        if self.timeline is not None:
+            timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
+        elif self.timeline_segments is not None:
+            raise ValueError("`timeline_segments` needs `timeline` (the class names of the waypoints)")
 
 
 # protocol
@@ -170,6 +229,37 @@ def transition_pairs(classes: Sequence[str], source: str | None = None,
     if bad or not targets:
         raise ValueError(f"`targets` must be classes other than the source {source!r} among {classes}, got {targets}")
     return [(source, t) for t in targets]
+
+
+def timeline_waypoints(names: Sequence[str], num_segments: int, segments: Sequence[int] | None = None,
+                       classes: Sequence[str] | None = None) -> list[tuple[str, int]]:
+    """The timeline row's ``[(class, segment), ...]``: 3 to K classes, evenly spaced by default (0, K//2, K-1).
+
+    Args:
+        names: the classes in order (repeats allowed, e.g. a return to the source).
+        num_segments: K.
+        segments: the waypoint segments (0 first, K - 1 last, strictly increasing); default
+            ``round_half_up(j (K - 1) / (J - 1))``.
+        classes: the model's class names; given, unknown names are refused (listing them).
+
+    Raises:
+        ValueError: fewer than `MIN_TIMELINE` or more than K names, unknown names, bad segments.
+    """
+    if isinstance(names, str):
+        raise ValueError(f"`timeline` must be a sequence of class names, got the string {names!r}")
+    names, K = list(names), int(num_segments)
+    if not MIN_TIMELINE <= len(names) <= K:
+        raise ValueError(f"`timeline` needs {MIN_TIMELINE} to K = {K} class names (at most one waypoint per "
+                         f"segment), got {len(names)}: {names}")
+    unknown = [n for n in names if classes is not None and n not in classes]
+    if unknown:
+        raise ValueError(f"unknown timeline class(es) {unknown}; the model's classes are: {', '.join(classes)}")
+    J = len(names)
+    if segments is None:
+        segments = [(2 * j * (K - 1) + J - 1) // (2 * (J - 1)) for j in range(J)]
+    if len(segments) != J:
+        raise ValueError(f"`timeline_segments` must give one segment per class ({J}), got {list(segments)}")
+    return list(zip(names, check_timeline_indices(list(segments), K)))
 
 
 def protocol_counts(num_clips: int, num_segments: int, segment_length: int, overlap: int,
@@ -337,13 +427,23 @@ def _latents(ids: Sequence[int], seed: int, shape: tuple[int, ...]) -> torch.Ten
     return torch.stack([torch.randn(shape, generator=torch.Generator().manual_seed(seed + i)) for i in ids])
 
 
-def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: list[int]) -> list[dict]:
+Conditions = Callable[[list[int], tuple[str, str]], dict]
+"""``(sequence ids, pair) -> sample() keyword arguments`` replacing source/target (a timeline, known frames)."""
+
+
+def _pair_conditions(setup: _Generation, pair: tuple[str, str]) -> dict:
+    """``sample()``'s source and target conditions of a transition pair."""
+    return {"source": torch.tensor(setup.class_ids[pair[0]]), "target": torch.tensor(setup.class_ids[pair[1]])}
+
+
+def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: list[int],
+                    conditions: Conditions | None = None) -> list[dict]:
     """One batched ``sample()`` call for sequences `ids` of one transition pair -> per-sequence records."""
     config, sampler = setup.config, setup.sampler
     shape = (config.num_segments, sampler.segment_length, setup.feature_dim)
+    inputs = _pair_conditions(setup, pair) if conditions is None else conditions(ids, pair)
     result = sampler.sample(
-        source=torch.tensor(setup.class_ids[pair[0]]), target=torch.tensor(setup.class_ids[pair[1]]),
-        null=setup.null, num_segments=config.num_segments, batch_size=len(ids), feature_dim=setup.feature_dim,
+        **inputs, null=setup.null, num_segments=config.num_segments, batch_size=len(ids), feature_dim=setup.feature_dim,
         guidance=guidance, num_inference_steps=config.num_inference_steps, eta=config.eta,
         generator=torch.Generator().manual_seed(config.seed + NOISE_SEED_OFFSET + ids[0]),
         latents=_latents(ids, config.seed, shape).to(setup.device), progress=False,
@@ -357,7 +457,8 @@ def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: li
     ]
 
 
-def _generate(setup: _Generation, method: str, jobs: list[tuple[int, tuple[str, str]]]) -> list[dict]:
+def _generate(setup: _Generation, method: str, jobs: list[tuple[int, tuple[str, str]]],
+              conditions: Conditions | None = None) -> list[dict]:
     """Every sequence of `jobs` ((id, pair) pairs) under `method`, sharded over processes, sorted by id."""
     guidance = make_guidance(method, setup.config.guidance_scale, setup.config.mdpa)
     state = process_state()
@@ -366,7 +467,8 @@ def _generate(setup: _Generation, method: str, jobs: list[tuple[int, tuple[str, 
         for pair in dict.fromkeys(p for _, p in mine):
             ids = [i for i, p in mine if p == pair]
             for start in range(0, len(ids), setup.config.batch_size):
-                local += _generate_chunk(setup, guidance, pair, ids[start : start + setup.config.batch_size])
+                local += _generate_chunk(setup, guidance, pair, ids[start : start + setup.config.batch_size],
+                                         conditions)
     return sorted(gather_object(local), key=lambda record: record["id"])
 
 
@@ -593,8 +695,189 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     if "linear" in results:
         for scores in results.values():
             scores.update(gradualness(scores, results["linear"]))
+    context = _RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length)
+    extra = _extra_rows(context, classes, results, timing)
     described = _describe(config, model, pairs, counts, gt)
-    return {"ground_truth": gt["row"], "methods": results, "config": {**described, "seconds": timing}}
+    return {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
+
+
+# the optional rows (issue 9): a timeline through three or more classes, continuation of real clips
+
+
+@dataclass(frozen=True)
+class _RowContext:
+    """What the optional rows share with the comparison: generation setup, scorers' inputs, GT and jobs."""
+
+    setup: _Generation
+    normalizer: MinMaxNormalizer | None
+    classifier: MotionClassifier
+    windows: WindowSet
+    gt: dict
+    cover: list[str]
+    jobs: list[tuple[int, tuple[str, str]]]
+    length: int
+
+
+def _extra_rows(context: _RowContext, classes: Sequence[str], results: dict, timing: dict) -> dict:
+    """Generate and score the enabled optional rows into `results` (main process); their ``config`` entries."""
+    config, described = context.setup.config, {}
+    main = process_state().is_main_process
+    if config.timeline is not None:
+        start = time.perf_counter()
+        waypoints = timeline_waypoints(config.timeline, config.num_segments, config.timeline_segments, classes)
+        scores, described["timeline_row"] = _timeline_row(context, waypoints)
+        if main:
+            results["mdpa-timeline"] = scores
+        timing["mdpa-timeline"] = time.perf_counter() - start
+    if config.continuation:
+        start = time.perf_counter()
+        scores, described["continuation_row"] = _continuation_row(context)
+        if main:
+            if "linear" in results:
+                scores.update(gradualness(scores, results["linear"]))
+            results["mdpa-continuation"] = scores
+        timing["mdpa-continuation"] = time.perf_counter() - start
+    return described
+
+
+def _row_ground_truth(context: _RowContext, names: Sequence[str]) -> tuple[dict, str]:
+    """The comparison's GT when `names` are among its classes, else an own draw over them; and what it is."""
+    cover = list(dict.fromkeys(names))
+    if set(cover) <= set(context.cover):
+        return context.gt, f"the comparison's GT draw (held-out windows balanced over {', '.join(context.cover)})"
+    own = _ground_truth(context.windows, cover, context.setup.config, context.classifier)
+    return own, f"its own GT draw (held-out windows balanced over {', '.join(cover)})"
+
+
+def _timeline_row(context: _RowContext, waypoints: list[tuple[str, int]]) -> tuple[dict, dict]:
+    """The ``mdpa-timeline`` row: every sequence through the waypoints; scores (main process) and its config."""
+    setup = context.setup
+    timeline = [(torch.tensor(setup.class_ids[name]), segment) for name, segment in waypoints]
+    pair = (waypoints[0][0], waypoints[-1][0])
+    records = _generate(setup, "mdpa", [(i, pair) for i, _ in context.jobs], lambda ids, _: {"timeline": timeline})
+    gt, gt_text = _row_ground_truth(context, [name for name, _ in waypoints])
+    names = " -> ".join(name for name, _ in waypoints)
+    described = {"waypoints": ",".join(f"{n}:{s}" for n, s in waypoints), "gt": gt_text, "gt_draw": gt["draw"]}
+    if not process_state().is_main_process:
+        return {}, described
+    scores = _score_method(records, context.normalizer, context.classifier, gt, setup.config, context.length)
+    positions = _record_positions(records, context.normalizer)
+    recognition = waypoint_recognition(context.classifier, positions, waypoints, context.length, context.length // 2)
+    return {**scores, "title": f"{LABELS['mdpa-timeline']} ({names})", "gt": gt_text, "waypoints": recognition,
+            "num_sequences": len(records)}, described
+
+
+def waypoint_recognition(classifier: MotionClassifier, positions: torch.Tensor, waypoints: Sequence[tuple[str, int]],
+                         segment_length: int, overlap: int) -> list[dict]:
+    """Per waypoint: the classifier's mean probability of its class on its segment, and the argmax fraction.
+
+    Both on the whole segment and on its own frames (``_own``): the last L - o, which no earlier segment wrote
+    (under hard stitching a segment's first o frames are the previous segment's, a mix of two classes).
+
+    Args:
+        classifier: the motion classifier (its classes include the waypoints').
+        positions: (S, T, J, 3) Z-up joint positions of the assembled sequences.
+        waypoints: ``[(class, segment), ...]``.
+        segment_length: L, frames per segment.
+        overlap: o; segment k holds frames ``k (L - o) .. k (L - o) + L - 1``.
+
+    Returns:
+        ``[{"class", "segment", "probability", "argmax_fraction", "probability_own", "argmax_fraction_own"}, ...]``.
+    """
+    hop, out = segment_length - overlap, []
+    for name, segment in waypoints:
+        index, start = classifier.class_index(name), segment * hop
+        point = {"class": name, "segment": int(segment)}
+        for suffix, first in (("", start), ("_own", start + overlap)):
+            probabilities = classifier.predict_proba(positions[:, first : start + segment_length])
+            point["probability" + suffix] = float(probabilities[:, index].mean())
+            point["argmax_fraction" + suffix] = float((probabilities.argmax(dim=-1) == index).double().mean())
+        out.append(point)
+    return out
+
+
+def continuation_clips(windows: WindowSet, source: str, count: int, seed: int = 0, block: int = 6) -> np.ndarray:
+    """`count` held-out windows of `source` to continue, one per sequence (indices into `windows`).
+
+    They come from the half of the class's windows that the GT row draws from (`ground_truth_draws`), disjoint
+    from the reference draw; shuffled (seeded ``seed + CLIP_SEED_OFFSET``), distinct while the pool lasts, then
+    cycled.
+    """
+    if source not in windows.classes:
+        raise ValueError(f"no held-out windows of the source class {source!r}; the data has {list(windows.classes)}")
+    members = np.flatnonzero(windows.labels.numpy() == list(windows.classes).index(source))
+    pool = _split_halves(members, block)[1]
+    if len(pool) == 0:
+        raise ValueError(f"class {source!r} has {len(members)} held-out windows; continuation clips need >= 2")
+    order = np.random.default_rng(seed + CLIP_SEED_OFFSET).permutation(pool)
+    return order[np.arange(count) % len(order)]
+
+
+def _clip_features(windows: WindowSet, indices: np.ndarray, num_features: int) -> torch.Tensor:
+    """Unnormalised features (N, L, C) of data windows on the model's joints (identity hands for 24)."""
+    rotations = windows.local_rotations[torch.as_tensor(indices)]
+    joints = num_joints_from_features(num_features)
+    if rotations.shape[2] < joints:
+        rotations = pad_to_smpl_24(rotations)
+    return motion_to_features(rotations[:, :, :joints], windows.root_positions[torch.as_tensor(indices)])
+
+
+def _continuation_row(context: _RowContext) -> tuple[dict, dict]:
+    """The ``mdpa-continuation`` row: the transition pairs, each sequence continuing a held-out source clip."""
+    setup, config, length = context.setup, context.setup.config, context.length
+    source = context.jobs[0][1][0]
+    clips = continuation_clips(context.windows, source, len(context.jobs), config.seed, config.gt_block)
+    features = _clip_features(context.windows, clips, setup.feature_dim)
+    values = features if context.normalizer is None else context.normalizer.normalize(features)
+
+    def conditions(ids: list[int], pair: tuple[str, str]) -> dict:
+        known = KnownFrames.from_sequence(values[ids], config.num_segments, length, length // 2)
+        return {**_pair_conditions(setup, pair), "known": known}
+
+    records = _generate(setup, "mdpa", context.jobs, conditions)
+    described = {"known_frames": length, "clip_pool": f"held-out windows of {source}, the GT row's half (disjoint "
+                 "from the reference draw)", "clips": len(clips), "distinct_clips": len(set(clips.tolist())),
+                 "gt": _row_ground_truth(context, context.cover)[1]}
+    if not process_state().is_main_process:
+        return {}, described
+    scores = _score_method(records, context.normalizer, context.classifier, context.gt, config, length)
+    positions = _record_positions(records, context.normalizer)
+    sequences = torch.from_numpy(np.stack([r["sequence"] for r in records]))
+    extra = {
+        "title": LABELS["mdpa-continuation"], "gt": described["gt"], "known_frames": length,
+        "known_max_error": known_frame_error(positions, features_to_positions(features)),
+        "known_max_error_features": float((sequences[:, :length] - values).abs().max()),
+        **_boundary_scores(positions.numpy(), length, context.gt),
+    }
+    return {**scores, **extra}, described
+
+
+def known_frame_error(positions: torch.Tensor, clip_positions: torch.Tensor) -> float:
+    """Max abs difference (metres) of the output's first n frames and the clip's, frame-0 roots at the origin."""
+    def centred(p: torch.Tensor) -> torch.Tensor:
+        origin = p[:, :1, :1].clone()
+        origin[..., 2] = 0.0
+        return p - origin
+
+    n = clip_positions.shape[1]
+    return float((centred(positions[:, :n].double()) - centred(clip_positions.double())).abs().max())
+
+
+def _boundary_scores(positions: np.ndarray, boundary: int, gt: dict) -> dict:
+    """The velocity jump into the first generated frame against the data's, global and pose-only (`seam_metrics`)."""
+    keys = ("seam_jump", "seam_percentile", "seam_percentile_median")
+    out = {}
+    for prefix, points, jumps in (("boundary_", positions, gt["jumps"]),
+                                  ("boundary_pose_", _pose(positions), gt["pose_jumps"])):
+        scores = seam_metrics(points, [boundary], jumps, FPS)
+        out.update({prefix + key: scores[key] for key in keys})
+    return out
+
+
+def _record_positions(records: list[dict], normalizer: MinMaxNormalizer | None) -> torch.Tensor:
+    """Joint positions (S, T, J, 3), Z-up, of the records' sequences, as `_score_method` decodes them."""
+    features = torch.from_numpy(np.stack([r["sequence"] for r in records]))
+    return features_to_positions(features if normalizer is None else normalizer.unnormalize(features))
 
 
 # output: table, JSON, figures
@@ -622,12 +905,39 @@ def format_table(results: dict) -> str:
     rows = {"ground_truth": results["ground_truth"], **results["methods"]}
     for method, scores in rows.items():
         cells = [_cell(scores.get(key)) for key, _ in _COLUMNS] + [_cell(scores.get("gradual"))]
-        lines.append("| " + " | ".join([LABELS[method], *cells]) + " |")
+        lines.append("| " + " | ".join([_title(method, scores), *cells]) + " |")
     lines.append("")
     for method, scores in rows.items():
-        lines.append(f"{LABELS[method]}: FID_k {scores['fid_k']:.4g}, FID_m {scores['fid_m']:.4g} "
+        lines.append(f"{_title(method, scores)}: FID_k {scores['fid_k']:.4g}, FID_m {scores['fid_m']:.4g} "
                      f"({scores['num_generated']} clips against {scores['num_gt']} GT clips)")
-    return "\n".join(lines)
+    return "\n".join(lines + _extra_lines(results["methods"]))
+
+
+def _title(method: str, scores: dict) -> str:
+    """A row's title: its own (the timeline's classes), else the method's label."""
+    return scores.get("title", LABELS[method])
+
+
+def _extra_lines(methods: dict) -> list[str]:
+    """The optional rows' notes under the table: their GT, waypoint recognition, the continuation seam."""
+    lines = []
+    for method, scores in methods.items():
+        if method not in EXTRA_ROWS:
+            continue
+        title = _title(method, scores)
+        lines.append(f"{title}: GT = {scores['gt']}")
+        for point in scores.get("waypoints", []):
+            lines.append(f"{title}: waypoint {point['class']} at segment {point['segment']}: P({point['class']}) "
+                         f"{point['probability']:.3f}, argmax {point['argmax_fraction']:.0%}; on its own frames "
+                         f"{point['probability_own']:.3f}, {point['argmax_fraction_own']:.0%}")
+        if "known_frames" in scores:
+            lines.append(f"{title}: {scores['known_frames']} known frames (a held-out clip); boundary jump "
+                         f"{scores['boundary_seam_jump']:.4g} m/s^2, data percentile "
+                         f"{scores['boundary_seam_percentile']:.3g} "
+                         f"(median {scores['boundary_seam_percentile_median']:.3g}; pose only "
+                         f"{scores['boundary_pose_seam_percentile']:.3g}); known frames vs clip: max error "
+                         f"{scores['known_max_error']:.3g} m ({scores['known_max_error_features']:.3g} normalised)")
+    return lines
 
 
 def _json_ready(value):
@@ -711,7 +1021,7 @@ def _plot_curves(plt, methods: dict):
     """The classifier's mean target probability along the sequence, per method."""
     figure, axis = plt.subplots(figsize=(5, 3.5))
     for method, scores in methods.items():
-        axis.plot(scores["curve_centres"], scores["curve"], label=LABELS[method])
+        axis.plot(scores["curve_centres"], scores["curve"], label=_title(method, scores))
     axis.set(xlabel="frame (window centre)", ylabel="P(target class)", ylim=(-0.02, 1.02))
     axis.legend(fontsize=8)
     return figure
@@ -789,32 +1099,69 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lam", type=float, default=DEFAULT_MDPA["lam"], help="M-DPA overlap-cost weight")
     parser.add_argument("--energy-weighting", default=DEFAULT_MDPA["energy_weighting"], help="M-DPA c_t")
     parser.add_argument("--trust-region", type=float, default=DEFAULT_MDPA["trust_region"],
-                        help="M-DPA exact-solver trust region (<= 0: none)")
+                        help="M-DPA exact-solver trust region (default none; <= 0: none)")
     parser.add_argument("--init", default=DEFAULT_MDPA["init"], help="M-DPA initial weights")
     parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
+    parser.add_argument("--timeline", type=parse_timeline_arg, metavar="CLASS,CLASS,CLASS[,...]",
+                        help="add an M-DPA row through 3 to K classes, e.g. everyday,martial,climb (waypoints evenly "
+                             "spaced: 0, K//2, K-1 for three), or with segments: everyday:0,martial:2,climb:4")
+    parser.add_argument("--continuation", action="store_true",
+                        help="add an M-DPA row continuing real held-out clips of the source class (first segment)")
     return parser
+
+
+def parse_timeline_arg(text: str) -> tuple[tuple[str, ...], tuple[int, ...] | None]:
+    """``--timeline``: ``"a,b,c"`` -> names and None; ``"a:0,b:2,c:4"`` -> names and segments (one form only)."""
+    entries = [entry.strip() for entry in text.split(",")]
+    pairs = [entry.rpartition(":") for entry in entries]
+    with_segments = [bool(colon) for _, colon, _ in pairs]
+    if not all(entries) or (any(with_segments) and not all(with_segments)):
+        raise argparse.ArgumentTypeError(f"{text!r}: give CLASS,CLASS,CLASS or CLASS:SEGMENT,... (all with segments "
+                                         "or none), e.g. everyday,martial,climb")
+    if not any(with_segments):
+        return tuple(entries), None
+    if not all(name.strip() and index.strip().isdigit() for name, _, index in pairs):
+        raise argparse.ArgumentTypeError(f"{text!r}: every CLASS:SEGMENT needs a class and a segment number >= 0")
+    return tuple(name.strip() for name, _, _ in pairs), tuple(int(index) for _, _, index in pairs)
+
+
+def _check_timeline_arg(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                        classes: Sequence[str] | None = None) -> None:
+    """Exit with a usage error (code 2) for a ``--timeline`` that `timeline_waypoints` refuses."""
+    if args.timeline is None:
+        return
+    try:
+        timeline_waypoints(args.timeline[0], args.segments, args.timeline[1], classes)
+    except ValueError as error:
+        parser.error(f"--timeline: {error}")
 
 
 def _config_from_args(args: argparse.Namespace) -> CompareConfig:
     """The `CompareConfig` of parsed arguments."""
     mdpa = {"lam": args.lam, "energy_weighting": args.energy_weighting, "init": args.init,
-            "trust_region": args.trust_region if args.trust_region > 0 else None}
+            "trust_region": args.trust_region if args.trust_region is not None and args.trust_region > 0 else None}
     return CompareConfig(num_clips=args.num_clips, seed=args.seed, num_segments=args.segments, source=args.source,
                          targets=tuple(args.target) if args.target else None, guidance_scale=args.guidance_scale,
                          mdpa=mdpa, num_inference_steps=args.steps, frame_time=args.frame_time,
                          feature_set=args.feature_set, diversity_pairs=args.diversity_pairs,
-                         batch_size=args.batch_size, methods=tuple(args.methods))
+                         batch_size=args.batch_size, methods=tuple(args.methods),
+                         timeline=args.timeline[0] if args.timeline else None,
+                         timeline_segments=args.timeline[1] if args.timeline else None,
+                         continuation=args.continuation)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the comparison on the shipped default model (or ``--model``) and the embedded data."""
     from dpa_edge.data import embedded_windows
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _check_timeline_arg(parser, args)
     config = _config_from_args(args)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     model, normalizer, classes = load_model(args.model)
+    _check_timeline_arg(parser, args, classes)
     gt_windows = embedded_windows("test", window=model.config.seq_len)
     train_windows = None
     directory = args.classifier

@@ -162,7 +162,7 @@ class TrainConfig:
     cond_drop_prob: float = 0.25
     num_train_timesteps: int = 1000
     epochs: int | None = None
-    max_steps: int | None = 3000
+    max_steps: int | None = 6953
     checkpoint_every: int = 250
     log_every: int = 10
     mixed_precision: str = "auto"
