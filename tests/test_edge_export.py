@@ -173,6 +173,13 @@ def test_atomic_output_leaves_nothing_on_failure(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_atomic_output_gets_the_permissions_of_a_plain_file(tmp_path):
+    with atomic_output(tmp_path / "x.npz") as temporary:
+        temporary.write_bytes(b"done")
+    (tmp_path / "plain").write_bytes(b"done")
+    assert (tmp_path / "x.npz").stat().st_mode == (tmp_path / "plain").stat().st_mode
+
+
 # ------------------------------------------------------------------------------------------ conversions
 
 
