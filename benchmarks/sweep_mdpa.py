@@ -39,6 +39,9 @@ SETTINGS = {
     "trust=0.4": {**BASE, "trust_region": 0.4},
     "trust=none": {**BASE, "trust_region": None},
     "init=constant": {**BASE, "init": "constant"},
+    # Not in the recorded sweep (a later pilot): a prior toward the best heuristic's schedule.
+    "prior=sine:0.3": {**BASE, "trust_region": None, "prior_weight": 0.3, "reference_schedule": "sine"},
+    "prior=sine:3": {**BASE, "trust_region": None, "prior_weight": 3.0, "reference_schedule": "sine"},
 }
 KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_prob_start", "target_prob_end",
         "rise_frames", "rise_frames_median", "rise_pairs", "per_pair", "max_drop", "monotone", "transition_rate",

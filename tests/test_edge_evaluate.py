@@ -111,6 +111,11 @@ def test_transition_pairs_and_guidance_choices():
         evaluate.make_guidance("cosine")
     with pytest.raises(ValueError, match="`frame_time`"):
         evaluate.CompareConfig(frame_time="120")
+    prior = {**evaluate.DEFAULT_MDPA, "prior_weight": 1.0, "reference_schedule": "sine"}
+    guidance = evaluate.make_guidance("mdpa", mdpa=evaluate.CompareConfig(mdpa=prior).mdpa)
+    assert guidance.config.reference_schedule == "sine" and guidance.config.prior_weight == 1.0
+    with pytest.raises(ValueError, match=r"`mdpa` takes .* got \['lr'\]"):
+        evaluate.CompareConfig(mdpa={**evaluate.DEFAULT_MDPA, "lr": 0.1})
 
 
 def toy_windows(per_class: int = 8) -> WindowSet:

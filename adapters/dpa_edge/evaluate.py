@@ -195,10 +195,10 @@ class CompareConfig:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise ValueError(f"`methods` must be a non-empty subset of {METHODS}, got {list(self.methods)}")
-        extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - {"warm_start", "prior_weight", "energy_weight"})
+        optional = {"warm_start", "prior_weight", "reference_schedule", "energy_weight"}
+        extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - optional)
         if extra:
-            raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ warm_start, prior_weight, energy_weight), "
-                             f"got {extra}")
+            raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ {', '.join(sorted(optional))}), got {extra}")
         if self.timeline is not None:
             timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
         elif self.timeline_segments is not None:
