@@ -36,7 +36,7 @@ import torch
 
 from dpa_edge.assembly import chain_roots
 from dpa_edge.data.bvh import read_bvh
-from dpa_edge.data.loaders import AIST_FPS, safe_load_pickle
+from dpa_edge.data.loaders import AIST_FPS, aist_root_positions, safe_load_pickle
 from dpa_edge.data.resample import frame_times_from_rate, resample
 from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.representation import FPS, HORIZONTAL_ROOT_CHANNELS, MinMaxNormalizer, motion_to_features
@@ -146,10 +146,7 @@ def _read_pkl(path: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     _check_motion(path, rotations, root)
     fps = FPS
     if "smpl_scaling" in data:  # AIST++'s raw motion
-        scaling = float(np.asarray(data["smpl_scaling"], dtype=np.float64).reshape(-1)[0])
-        if not (math.isfinite(scaling) and scaling > 0):
-            raise ValueError(f"{path}: `smpl_scaling` must be positive, got {scaling}")
-        rotations, root = y_up_to_z_up(rotations, root / scaling)
+        rotations, root = y_up_to_z_up(rotations, torch.from_numpy(aist_root_positions(data, path)))
         fps = AIST_FPS
     return rotations, root, frame_times_from_rate(rotations.shape[0], fps)
 

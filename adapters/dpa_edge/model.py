@@ -293,16 +293,15 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         film_vector = self.to_time_cond(t_hidden) + cond_hidden
         t_tokens = self.to_time_tokens(t_hidden).unflatten(-1, (2, -1))
         memory = self.norm_cond(torch.cat((cond_tokens, t_tokens), dim=-2))
+        if self.config.sigma_data is None:  # EDGE: the network's output is x0
+            return self.final_layer(self.seqTransDecoder(self.input_projection(x), memory, film_vector))
         c_in, c_skip, c_out = self._preconditioning(t, x.dtype)
         hidden = self.seqTransDecoder(self.input_projection(c_in * x), memory, film_vector)
         return c_skip * x + c_out * self.final_layer(hidden)
 
     def _preconditioning(self, t: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
-        """(c_in, c_skip, c_out), each (B, 1, 1) or a scalar: 1, 0, 1 without `sigma_data` (EDGE)."""
+        """EDM's (c_in, c_skip, c_out) at timesteps t (B,), each (B, 1, 1)."""
         sigma_data = self.config.sigma_data
-        if sigma_data is None:
-            one = torch.ones((), dtype=dtype, device=t.device)
-            return one, torch.zeros_like(one), one
         if t.is_floating_point() or (t < 0).any() or (t >= self.alphas_cumprod.shape[0]).any():
             raise ValueError(f"`t` must hold integer timesteps in [0, {self.alphas_cumprod.shape[0]}) for the "
                              f"preconditioning, got {t.tolist()}")

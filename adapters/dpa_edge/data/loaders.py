@@ -40,6 +40,7 @@ __all__ = [
     "AIST_GENRES",
     "HUMANML3D_FPS",
     "HUMANML3D_TRIMS",
+    "aist_root_positions",
     "load_aist",
     "load_aist_motion",
     "load_amass",
@@ -130,6 +131,14 @@ def _to_clip(
     return MotionClip(name, label, float(FPS), rotations.float(), root.float(), source)
 
 
+def aist_root_positions(data: dict, path: str | Path) -> np.ndarray:
+    """AIST++'s root positions ``smpl_trans / smpl_scaling`` (T, 3), Y-up, as EDGE reads them."""
+    scaling = float(np.asarray(data["smpl_scaling"], dtype=np.float64).reshape(-1)[0])
+    if not np.isfinite(scaling) or scaling <= 0:
+        raise ValueError(f"{path}: `smpl_scaling` must be positive, got {scaling}")
+    return np.asarray(data["smpl_trans"], dtype=np.float64) / scaling
+
+
 def load_aist_motion(path: str | Path, fps: float = AIST_FPS) -> MotionClip:
     """One AIST++ motion pkl as a 30 fps SMPL-22 clip labelled with its genre (`AIST_GENRES`)."""
     path = Path(path)
@@ -143,10 +152,7 @@ def load_aist_motion(path: str | Path, fps: float = AIST_FPS) -> MotionClip:
     poses = np.asarray(data["smpl_poses"], dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != 72:
         raise ValueError(f"{path}: `smpl_poses` must be (T, 72), got {poses.shape}")
-    scaling = float(np.asarray(data["smpl_scaling"], dtype=np.float64).reshape(-1)[0])
-    if not np.isfinite(scaling) or scaling <= 0:
-        raise ValueError(f"{path}: `smpl_scaling` must be positive, got {scaling}")
-    trans = np.asarray(data["smpl_trans"], dtype=np.float64) / scaling
+    trans = aist_root_positions(data, path)
     body = poses[:, : 3 * _BODY_JOINTS]
     return _to_clip(body, trans, fps, path.stem, AIST_GENRES[code], str(path), y_up=True)
 
