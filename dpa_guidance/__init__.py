@@ -7,7 +7,7 @@ from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidanc
 from .known import KnownFrames
 from .presets import SamplingPreset, edge_preset, edge_scheduler
 from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
-from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule
+from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule, step_schedule
 from .solvers import solve_adam, solve_exact
 from .timeline import SegmentConditions, segment_conditions
 
@@ -38,5 +38,6 @@ __all__ = [
     "slice_windows",
     "solve_adam",
     "solve_exact",
+    "step_schedule",
     "__version__",
 ]

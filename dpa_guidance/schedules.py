@@ -43,11 +43,17 @@ def cosine_schedule(u: torch.Tensor) -> torch.Tensor:
     return 0.5 * (1 - torch.cos(math.pi * u))
 
 
+def step_schedule(u: torch.Tensor) -> torch.Tensor:
+    """``f(0) = 0``, else ``f(u) = 1``: the hard switch right after the source, the abrupt reference."""
+    return (u > 0).to(u.dtype)
+
+
 SCHEDULES: dict[str, Schedule] = {
     "linear": linear_schedule,
     "sigmoid": sigmoid_schedule,
     "sine": sine_schedule,
     "cosine": cosine_schedule,
+    "step": step_schedule,
 }
 
 

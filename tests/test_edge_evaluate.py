@@ -172,12 +172,33 @@ def test_compare_is_deterministic_and_heuristics_hold_their_weights(tiny_run):
     assert mdpa[:, 0].max() == 0.0 and mdpa[:, -1].min() == 1.0
 
 
+def test_held_target_runs_every_method_over_the_first_segments():
+    torch.manual_seed(0)
+    model = DanceDecoder(nfeats=139, seq_len=L, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
+                         cond_feature_dim=None, num_classes=len(CLASSES)).eval()
+    windows = toy_windows()
+    classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    config = evaluate.CompareConfig(num_clips=8, num_segments=4, num_inference_steps=2, batch_size=2,
+                                    hold_target=2, methods=("linear", "step", "mdpa"))
+    results = evaluate.compare(model, None, CLASSES, windows, classifier, config)
+    weights = {m: np.asarray(s["weights_per_step"]) for m, s in results["methods"].items()}
+    assert np.allclose(weights["linear"], [0.0, 0.5, 1.0, 1.0]) and np.allclose(weights["step"], [0, 1, 1, 1])
+    assert (weights["mdpa"][:, 0] == 0).all() and (weights["mdpa"][:, 2:] == 1).all()
+    assert results["config"]["hold_target"] == 2
+    for bad, match in (({"hold_target": 3}, "1 .. K - 2 = 2"), ({"hold_target": 2, "continuation": True}, "cannot"),
+                       ({"methods": ("cosine",)}, "subset")):
+        with pytest.raises(ValueError, match=match):
+            evaluate.CompareConfig(num_segments=4, **bad)
+
+
 def test_parser_builds_the_config():
     args = evaluate.build_parser().parse_args(["--num-clips", "12", "--segments", "4", "--target", "dance",
                                                "--trust-region", "0", "--methods", "sine", "mdpa"])
     config = evaluate._config_from_args(args)
     assert config.num_clips == 12 and config.num_segments == 4 and config.targets == ("dance",)
     assert config.mdpa["trust_region"] is None and config.methods == ("sine", "mdpa")
+    config = evaluate._config_from_args(evaluate.build_parser().parse_args(["--hold-target", "2", "--methods", "step"]))
+    assert config.hold_target == 2 and config.methods == ("step",)
 
 
 def test_gradualness_compares_rise_lengths_on_common_pairs():
@@ -302,6 +323,9 @@ def test_parser_takes_timeline_and_continuation(capsys):
     with pytest.raises(SystemExit) as exit_:
         evaluate._check_timeline_arg(parser, parser.parse_args(["--timeline", "everyday,walk,jump"]), CLASSES)
     assert exit_.value.code == 2 and "the model's classes are: everyday, dance, jump" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a config the protocol refuses: a usage error, not a traceback
+        evaluate.main(["--hold-target", "4", "--segments", "5"])
+    assert exit_.value.code == 2 and "`hold_target` must be 1 .. K - 2 = 3" in capsys.readouterr().err
 
 
 def test_continuation_clips_come_from_the_gt_rows_half():

@@ -11,6 +11,7 @@ from dpa_guidance import (
     linear_schedule,
     sigmoid_schedule,
     sine_schedule,
+    step_schedule,
 )
 from dpa_guidance.schedules import get_schedule, guidance_scale_at
 
@@ -45,7 +46,7 @@ def test_experimental_warning_is_silenced(caplog):
     assert "experimental" not in caplog.text
 
 
-@pytest.mark.parametrize("fn", [linear_schedule, sigmoid_schedule, sine_schedule, cosine_schedule])
+@pytest.mark.parametrize("fn", [linear_schedule, sigmoid_schedule, sine_schedule, cosine_schedule, step_schedule])
 def test_schedules_go_from_source_to_target_monotonically(fn):
     u = torch.linspace(0, 1, 101, dtype=torch.float64)
     w = fn(u)

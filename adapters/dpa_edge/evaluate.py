@@ -19,6 +19,12 @@ and the same seeds, segments and stitching for every method. The protocol:
   length), the joint-velocity jump at segment seams as a percentile of the data's frame-to-frame
   distribution, and control energy, overlap cost and objective per denoising step.
 
+Two protocol options for diagnosis (`benchmarks/results/compare_held_target.md`): ``hold_target=2``
+(``--hold-target 2``) holds the target over the last two segments for every method, so the whole last window is
+the target as the whole first one is the source (hard stitching gives the paper's pinned last segment only its
+last L - o frames); the ``step`` row (``--methods ... step``) switches to the target right after the source
+segment, the abrupt reference that per-window FID rewards.
+
 Generation shards the sequences over `accelerate` processes (``accelerate launch -m dpa_edge.evaluate`` on
 GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each process runs a slice of the
 sequences, the main process gathers, scores and writes. Every sequence has its own initial-noise seed; the
@@ -99,6 +105,7 @@ __all__ = [
     "EXTRA_ROWS",
     "FRAME_TIMES",
     "METHODS",
+    "DIAGNOSTIC_METHODS",
     "CompareConfig",
     "build_parser",
     "clip_classes",
@@ -119,7 +126,11 @@ __all__ = [
 ]
 
 METHODS = ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")
+DIAGNOSTIC_METHODS = ("step",)
+"""Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
+reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
 LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
+          "step": "Step (hard switch)",
           "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)",
           "mdpa-timeline": "M-DPA timeline", "mdpa-continuation": "M-DPA continuation"}
 EXTRA_ROWS = ("mdpa-timeline", "mdpa-continuation")
@@ -157,7 +168,12 @@ class CompareConfig:
         batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call.
         gt_block: consecutive data windows per block of the disjoint GT halves.
         monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
-        methods: the methods to run (a subset of `METHODS`).
+        methods: the methods to run (a subset of `METHODS` + `DIAGNOSTIC_METHODS`).
+        hold_target: the last ``hold_target`` segments are the target for every method. 1 (default) pins the last
+            segment only, as the paper does; its first o frames are then the previous segment's mix (hard
+            stitching copies tails into heads), so the target holds L - o frames while the source holds L. 2 makes
+            the ends symmetric (the whole last window is the target); the schedules then run over the first K - 1
+            segments. Not with the optional rows.
         timeline: class names of the ``mdpa-timeline`` row (3 to K of them; None: no such row).
         timeline_segments: their waypoint segments (default evenly spaced, `timeline_waypoints`).
         continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
@@ -183,6 +199,7 @@ class CompareConfig:
     timeline: tuple[str, ...] | None = None
     timeline_segments: tuple[int, ...] | None = None
     continuation: bool = False
+    hold_target: int = 1
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -192,9 +209,15 @@ class CompareConfig:
             raise ValueError(f"`frame_time` must be one of {FRAME_TIMES}, got {self.frame_time!r}")
         if self.feature_set not in metrics.FEATURE_SETS:
             raise ValueError(f"`feature_set` must be one of {metrics.FEATURE_SETS}, got {self.feature_set!r}")
-        unknown = [m for m in self.methods if m not in METHODS]
+        unknown = [m for m in self.methods if m not in METHODS + DIAGNOSTIC_METHODS]
         if unknown or not self.methods:
-            raise ValueError(f"`methods` must be a non-empty subset of {METHODS}, got {list(self.methods)}")
+            raise ValueError(f"`methods` must be a non-empty subset of {METHODS + DIAGNOSTIC_METHODS}, "
+                             f"got {list(self.methods)}")
+        if not 1 <= int(self.hold_target) <= self.num_segments - 2:
+            raise ValueError(f"`hold_target` must be 1 .. K - 2 = {self.num_segments - 2} (at least one segment "
+                             f"between the source and the held target), got {self.hold_target}")
+        if self.hold_target > 1 and (self.timeline is not None or self.continuation):
+            raise ValueError("`hold_target` > 1 cannot be combined with the timeline or continuation rows")
         optional = {"warm_start", "prior_weight", "reference_schedule", "energy_weight"}
         extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - optional)
         if extra:
@@ -390,7 +413,7 @@ def make_guidance(method: str, guidance_scale: float = 2.0,
 
     Args:
         method: ``"linear"``, ``"sigmoid"``, ``"sine"`` (heuristic schedules), ``"mdpa"`` (exact solver) or
-            ``"mdpa-adam"`` (the paper's 20 Adam steps).
+            ``"mdpa-adam"`` (the paper's 20 Adam steps); ``"step"`` (`DIAGNOSTIC_METHODS`).
         guidance_scale: the CFG weight.
         mdpa: M-DPA's knobs (default `DEFAULT_MDPA`); heuristics take its lam and energy_weighting so that
             their recorded objective is the same J.
@@ -399,9 +422,9 @@ def make_guidance(method: str, guidance_scale: float = 2.0,
         The guider.
     """
     mdpa = dict(DEFAULT_MDPA if mdpa is None else mdpa)
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
-    if method in ("linear", "sigmoid", "sine"):
+    if method not in METHODS + DIAGNOSTIC_METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS + DIAGNOSTIC_METHODS}")
+    if method in ("linear", "sigmoid", "sine", "step"):
         return ScheduleGuidance(method, guidance_scale=guidance_scale, lam=mdpa.get("lam", 1.0),
                                 energy_weighting=mdpa.get("energy_weighting", DEFAULT_MDPA["energy_weighting"]))
     if method == "mdpa-adam":
@@ -434,6 +457,17 @@ Conditions = Callable[[list[int], tuple[str, str]], dict]
 def _pair_conditions(setup: _Generation, pair: tuple[str, str]) -> dict:
     """``sample()``'s source and target conditions of a transition pair."""
     return {"source": torch.tensor(setup.class_ids[pair[0]]), "target": torch.tensor(setup.class_ids[pair[1]])}
+
+
+def _held_target_conditions(setup: _Generation, hold: int) -> Conditions:
+    """Conditions that hold the target over the last `hold` segments: the timeline source:0, target:K-h, target:K-1."""
+    K = setup.config.num_segments
+
+    def conditions(ids: list[int], pair: tuple[str, str]) -> dict:
+        source, target = (torch.tensor(setup.class_ids[c]) for c in pair)
+        return {"timeline": [(source, 0), (target, K - hold), (target, K - 1)]}
+
+    return conditions
 
 
 def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: list[int],
@@ -686,9 +720,12 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     setup = _Generation(_sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
                         null_condition(model), model.config.nfeats, config, state.device)
     results, timing = {}, {}
+    conditions = _held_target_conditions(setup, config.hold_target) if config.hold_target > 1 else None
     for method in config.methods:
         start = time.perf_counter()
-        records = _generate(setup, method, jobs)
+        records = _generate(setup, method, jobs, conditions)
+        for record in records:  # the held segments mix (target, target): report them as target weight 1
+            record["weights"][:, config.num_segments - config.hold_target :] = 1.0
         if state.is_main_process:
             results[method] = _score_method(records, normalizer, classifier, gt, config, length)
         timing[method] = time.perf_counter() - start
@@ -1094,7 +1131,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="kinetic frame time: 1/fps of the data (default) or the references' 1/60")
     parser.add_argument("--feature-set", choices=metrics.FEATURE_SETS, default="aist")
     parser.add_argument("--diversity-pairs", type=int, help="sampled pairs for diversity (default all pairs)")
-    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    parser.add_argument("--methods", nargs="+", choices=METHODS + DIAGNOSTIC_METHODS, default=list(METHODS))
+    parser.add_argument("--hold-target", type=int, default=1,
+                        help="the last N segments are the target for every method (default 1, the paper's; 2: the "
+                             "whole last window, symmetric with the source)")
     parser.add_argument("--batch-size", type=int, default=64, help="sequences per sample() call")
     parser.add_argument("--lam", type=float, default=DEFAULT_MDPA["lam"], help="M-DPA overlap-cost weight")
     parser.add_argument("--energy-weighting", default=DEFAULT_MDPA["energy_weighting"], help="M-DPA c_t")
@@ -1147,7 +1187,7 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          batch_size=args.batch_size, methods=tuple(args.methods),
                          timeline=args.timeline[0] if args.timeline else None,
                          timeline_segments=args.timeline[1] if args.timeline else None,
-                         continuation=args.continuation)
+                         continuation=args.continuation, hold_target=args.hold_target)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1157,7 +1197,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _check_timeline_arg(parser, args)
-    config = _config_from_args(args)
+    try:
+        config = _config_from_args(args)
+    except ValueError as error:
+        parser.error(str(error))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     model, normalizer, classes = load_model(args.model)

@@ -1,0 +1,119 @@
+"""What per-window FID measures on the shipped model: the share of source-like windows, not the transition.
+
+Runs the heuristic schedules, the hard switch (`step`, the collapse reference) and M-DPA (the evaluation's
+knobs, and with the overlap cost alone) under the paper's pins (target = the last segment) and with the target
+held over the last two segments for every method (`CompareConfig.hold_target`: the whole last window is the
+target, symmetric with the source). Same protocol as `sweep_mdpa.py`: training-split GT, sequence seeds from
+`SWEEP_SEED`, guidance scale 2 for every method. Per row: FID_k, FID_m, the fraction of generated windows the
+classifier calls the source class, the target probability of the last window, the rise against linear's and
+the final-step weights; then the rank correlation of each FID with the source share over all rows.
+
+    OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/fid_vs_source_share.py --num-clips 300 \\
+        --classifier benchmarks/results/classifier
+
+writes ``benchmarks/results/fid_vs_source_share.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+from scipy.stats import spearmanr
+from sweep_mdpa import SWEEP_SEED
+
+from dpa_edge import evaluate
+from dpa_edge.data import embedded_windows
+
+SCHEDULES = ("linear", "sigmoid", "sine", "step", "mdpa")
+OVERLAP_ONLY = {**evaluate.DEFAULT_MDPA, "energy_weight": 0.0}
+RUNS = {  # name -> (hold_target, methods, M-DPA knobs)
+    "paper pins": (1, SCHEDULES, evaluate.DEFAULT_MDPA),
+    "paper pins, overlap cost only": (1, ("mdpa",), OVERLAP_ONLY),
+    # step's weights (0, 1, 1, ...) are the same under both pins: run once.
+    "target held 2 segments": (2, tuple(m for m in SCHEDULES if m != "step"), evaluate.DEFAULT_MDPA),
+}
+
+
+def run(bundle, windows, classifier, num_clips: int) -> dict | None:
+    """Every row of `RUNS`; None on processes other than the main one."""
+    start = time.perf_counter()
+    rows, linear = {}, {}
+    for name, (hold, methods, mdpa) in RUNS.items():
+        config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=dict(mdpa),
+                                        hold_target=hold)
+        results = evaluate.compare(*bundle, windows, classifier, config)
+        source = results["config"]["pairs"][0].split("->")[0]
+        for method, s in results["methods"].items():
+            linear.setdefault(hold, results["methods"].get("linear"))
+            if "rise_ratio" not in s and linear.get(hold) is not None:
+                s.update(evaluate.gradualness(s, linear[hold]))
+            rows[f"{method} ({name})"] = {
+                "hold_target": hold, "method": method, "mdpa": mdpa if method == "mdpa" else None,
+                "fid_k": s["fid_k"], "fid_m": s["fid_m"], "source_share": s["clip_classes"][source],
+                "target_prob_end": s["target_prob_end"], "rise_ratio": s.get("rise_ratio"),
+                "gradual": s.get("gradual"), "energy_total": s["energy_total"],
+                "final_weights": s["weights_per_step"][-1],
+            }
+    if not evaluate.process_state().is_main_process:
+        return None
+    share = [r["source_share"] for r in rows.values()]
+    correlation = {key: float(spearmanr(share, [r[key] for r in rows.values()]).statistic)
+                   for key in ("fid_k", "fid_m")}
+    config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
+              "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start}
+    return {"config": config, "rows": rows, "spearman_with_source_share": correlation}
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return " / ".join(f"{v:.2f}" for v in value)
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def write_markdown(result: dict, path: Path) -> Path:
+    config, rho = result["config"], result["spearman_with_source_share"]
+    lines = ["# Per-window FID against the share of source-like windows", "",
+             f"{config['num_clips']} clips per row, K = {config['num_segments']}, seeds from {config['seed']}, "
+             f"GT = training split, guidance scale {config['guidance_scale']} for all; {config['seconds']:.0f} s. "
+             "source share = generated windows the classifier assigns to the source class; held = segments at "
+             "the end held at the target for every method.", "",
+             "| row | held | FID_k | FID_m | source share | P_tgt(T) | rise/lin | gradual | energy | final w |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in result["rows"].items():
+        cells = [r["hold_target"], r["fid_k"], r["fid_m"], r["source_share"], r["target_prob_end"],
+                 r["rise_ratio"], r["gradual"], r["energy_total"], r["final_weights"]]
+        lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
+    lines += ["", f"Spearman rank correlation with the source share over the {len(result['rows'])} rows: "
+              f"FID_k {rho['fid_k']:.2f}, FID_m {rho['fid_m']:.2f}.", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--num-clips", type=int, default=300)
+    parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
+    parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    bundle = evaluate.load_model(args.model)
+    windows = embedded_windows("train", window=bundle[0].config.seq_len)
+    classifier = evaluate.load_classifier(args.classifier, windows)
+    result = run(bundle, windows, classifier, args.num_clips)
+    if result is None:
+        return 0
+    args.out.mkdir(parents=True, exist_ok=True)
+    evaluate.write_json(result, args.out / "fid_vs_source_share.json")
+    print(write_markdown(result, args.out / "fid_vs_source_share.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
