@@ -81,6 +81,7 @@ from dpa_edge.classifier import (
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.model import DanceDecoder
+from dpa_edge.report import EXTRA_ROWS, LABELS, format_table, plot_figures, write_json
 from dpa_edge.representation import (
     FPS,
     ROOT_CHANNELS,
@@ -129,12 +130,6 @@ METHODS = ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")
 DIAGNOSTIC_METHODS = ("step",)
 """Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
 reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
-LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
-          "step": "Step (hard switch)",
-          "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)",
-          "mdpa-timeline": "M-DPA timeline", "mdpa-continuation": "M-DPA continuation"}
-EXTRA_ROWS = ("mdpa-timeline", "mdpa-continuation")
-"""The optional rows (`CompareConfig.timeline`, `CompareConfig.continuation`): M-DPA, exact solver."""
 MIN_TIMELINE = 3
 """A timeline row passes through at least this many classes (two are the ordinary transition rows)."""
 CLIP_SEED_OFFSET = 20_000_003
@@ -915,153 +910,6 @@ def _record_positions(records: list[dict], normalizer: MinMaxNormalizer | None) 
     """Joint positions (S, T, J, 3), Z-up, of the records' sequences, as `_score_method` decodes them."""
     features = torch.from_numpy(np.stack([r["sequence"] for r in records]))
     return features_to_positions(features if normalizer is None else normalizer.unnormalize(features))
-
-
-# output: table, JSON, figures
-
-_COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m", "Div_m"),
-            ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
-            ("source_prob_start", "P_src(0)"), ("target_prob_end", "P_tgt(T)"), ("rise_frames", "rise"),
-            ("rise_ratio", "rise/lin"), ("max_drop", "drop"), ("seam_percentile", "seam pct"),
-            ("seam_ratio", "seam/int"), ("energy_total", "energy"))
-
-
-def _cell(value) -> str:
-    """One table cell."""
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
-
-
-def format_table(results: dict) -> str:
-    """A markdown table of the comparison, then the sample counts of every FID."""
-    header = ["method", *(name for _, name in _COLUMNS), "gradual"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    rows = {"ground_truth": results["ground_truth"], **results["methods"]}
-    for method, scores in rows.items():
-        cells = [_cell(scores.get(key)) for key, _ in _COLUMNS] + [_cell(scores.get("gradual"))]
-        lines.append("| " + " | ".join([_title(method, scores), *cells]) + " |")
-    lines.append("")
-    for method, scores in rows.items():
-        lines.append(f"{_title(method, scores)}: FID_k {scores['fid_k']:.4g}, FID_m {scores['fid_m']:.4g} "
-                     f"({scores['num_generated']} clips against {scores['num_gt']} GT clips)")
-    return "\n".join(lines + _extra_lines(results["methods"]))
-
-
-def _title(method: str, scores: dict) -> str:
-    """A row's title: its own (the timeline's classes), else the method's label."""
-    return scores.get("title", LABELS[method])
-
-
-def _extra_lines(methods: dict) -> list[str]:
-    """The optional rows' notes under the table: their GT, waypoint recognition, the continuation seam."""
-    lines = []
-    for method, scores in methods.items():
-        if method not in EXTRA_ROWS:
-            continue
-        title = _title(method, scores)
-        lines.append(f"{title}: GT = {scores['gt']}")
-        for point in scores.get("waypoints", []):
-            lines.append(f"{title}: waypoint {point['class']} at segment {point['segment']}: P({point['class']}) "
-                         f"{point['probability']:.3f}, argmax {point['argmax_fraction']:.0%}; on its own frames "
-                         f"{point['probability_own']:.3f}, {point['argmax_fraction_own']:.0%}")
-        if "known_frames" in scores:
-            lines.append(f"{title}: {scores['known_frames']} known frames (a held-out clip); boundary jump "
-                         f"{scores['boundary_seam_jump']:.4g} m/s^2, data percentile "
-                         f"{scores['boundary_seam_percentile']:.3g} "
-                         f"(median {scores['boundary_seam_percentile_median']:.3g}; pose only "
-                         f"{scores['boundary_pose_seam_percentile']:.3g}); known frames vs clip: max error "
-                         f"{scores['known_max_error']:.3g} m ({scores['known_max_error_features']:.3g} normalised)")
-    return lines
-
-
-def _json_ready(value):
-    """`value` with numpy scalars as Python numbers, tuples as lists and NaN as None."""
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return None if not math.isfinite(float(value)) else float(value)
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    return value
-
-
-def write_json(results: dict, path: str | Path) -> Path:
-    """Write `results` as strict JSON (NaN as null) and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_json_ready(results), indent=1, allow_nan=False) + "\n")
-    return path
-
-
-def plot_figures(results: dict, directory: str | Path) -> list[Path]:
-    """Paper Fig. 4 (M-DPA's weights per step and segment), Fig. 5 (energy per step) and the probability curves.
-
-    Args:
-        results: what `compare` returned.
-        directory: where the PNG files go.
-
-    Returns:
-        The written files.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    methods = results["methods"]
-    written = []
-    for name, draw in (("weights", _plot_weights), ("energy", _plot_energy), ("target_probability", _plot_curves)):
-        figure = draw(plt, methods)
-        if figure is not None:
-            written.append(directory / f"{name}.png")
-            figure.savefig(written[-1], dpi=120, bbox_inches="tight")
-            plt.close(figure)
-    return written
-
-
-def _plot_weights(plt, methods: dict):
-    """Mean optimised weight of every segment over the denoising steps (paper Fig. 4)."""
-    solvers = [m for m in ("mdpa", "mdpa-adam") if m in methods]
-    if not solvers:
-        return None
-    figure, axes = plt.subplots(1, len(solvers), figsize=(5 * len(solvers), 3.5), squeeze=False)
-    for axis, method in zip(axes[0], solvers):
-        weights = np.asarray(methods[method]["weights_per_step"])
-        for k in range(weights.shape[1]):
-            axis.plot(weights[:, k], label=f"segment {k + 1}")
-        axis.set(title=LABELS[method], xlabel="denoising step", ylabel="mixing weight w_k", ylim=(-0.05, 1.05))
-        axis.legend(fontsize=7)
-    return figure
-
-
-def _plot_energy(plt, methods: dict):
-    """Raw control energy per denoising step, Sine against M-DPA (paper Fig. 5)."""
-    shown = [m for m in ("sine", "mdpa", "mdpa-adam") if m in methods]
-    if not shown:
-        return None
-    figure, axis = plt.subplots(figsize=(5, 3.5))
-    for method in shown:
-        axis.plot(methods[method]["energy_per_step"], label=LABELS[method])
-    axis.set(xlabel="denoising step", ylabel="control energy sum_k mean(u_k^2)", yscale="log")
-    axis.legend()
-    return figure
-
-
-def _plot_curves(plt, methods: dict):
-    """The classifier's mean target probability along the sequence, per method."""
-    figure, axis = plt.subplots(figsize=(5, 3.5))
-    for method, scores in methods.items():
-        axis.plot(scores["curve_centres"], scores["curve"], label=_title(method, scores))
-    axis.set(xlabel="frame (window centre)", ylabel="P(target class)", ylim=(-0.02, 1.02))
-    axis.legend(fontsize=8)
-    return figure
 
 
 # command line
