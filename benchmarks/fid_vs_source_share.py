@@ -6,9 +6,10 @@ held over the last two segments for every method (`CompareConfig.hold_target`: t
 target, symmetric with the source). Same protocol as `sweep_mdpa.py`: training-split GT, sequence seeds from
 `SWEEP_SEED`, guidance scale 2 for every method. Per row: FID_k, FID_m, the fraction of generated windows the
 classifier calls the source class, the target probability of the last window, the rise against linear's and
-the final-step weights; then the rank correlation of each FID with the source share over all rows.
+the final-step weights, and both FIDs against training windows with the row's own class mix (share-matched: the
+mix taken out, how data-like the windows are left); then the rank correlation of each FID with the source share.
 
-    OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/fid_vs_source_share.py --num-clips 300 \\
+    OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/fid_vs_source_share.py --num-clips 600 \\
         --classifier benchmarks/results/classifier
 
 writes ``benchmarks/results/fid_vs_source_share.{json,md}``.
@@ -43,7 +44,7 @@ def run(bundle, windows, classifier, num_clips: int) -> dict | None:
     rows, linear = {}, {}
     for name, (hold, methods, mdpa) in RUNS.items():
         config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=dict(mdpa),
-                                        hold_target=hold)
+                                        hold_target=hold, share_matched=True)
         results = evaluate.compare(*bundle, windows, classifier, config)
         source = results["config"]["pairs"][0].split("->")[0]
         for method, s in results["methods"].items():
@@ -52,7 +53,8 @@ def run(bundle, windows, classifier, num_clips: int) -> dict | None:
                 s.update(evaluate.gradualness(s, linear[hold]))
             rows[f"{method} ({name})"] = {
                 "hold_target": hold, "method": method, "mdpa": mdpa if method == "mdpa" else None,
-                "fid_k": s["fid_k"], "fid_m": s["fid_m"], "source_share": s["clip_classes"][source],
+                "fid_k": s["fid_k"], "fid_m": s["fid_m"], "fid_k_matched": s["fid_k_matched"],
+                "fid_m_matched": s["fid_m_matched"], "source_share": s["clip_classes"][source],
                 "target_prob_end": s["target_prob_end"], "rise_ratio": s.get("rise_ratio"),
                 "gradual": s.get("gradual"), "energy_total": s["energy_total"],
                 "final_weights": s["weights_per_step"][-1],
@@ -61,7 +63,7 @@ def run(bundle, windows, classifier, num_clips: int) -> dict | None:
         return None
     share = [r["source_share"] for r in rows.values()]
     correlation = {key: float(spearmanr(share, [r[key] for r in rows.values()]).statistic)
-                   for key in ("fid_k", "fid_m")}
+                   for key in ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")}
     config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
               "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start}
     return {"config": config, "rows": rows, "spearman_with_source_share": correlation}
@@ -81,22 +83,26 @@ def write_markdown(result: dict, path: Path) -> Path:
              f"{config['num_clips']} clips per row, K = {config['num_segments']}, seeds from {config['seed']}, "
              f"GT = training split, guidance scale {config['guidance_scale']} for all; {config['seconds']:.0f} s. "
              "source share = generated windows the classifier assigns to the source class; held = segments at "
-             "the end held at the target for every method.", "",
-             "| row | held | FID_k | FID_m | source share | P_tgt(T) | rise/lin | gradual | energy | final w |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "the end held at the target for every method; FID sm = against training windows drawn with the class "
+             "mix the classifier reads in the row's own windows (`CompareConfig.share_matched`).", "",
+             "| row | held | FID_k | FID_m | FID_k sm | FID_m sm | source share | P_tgt(T) | rise/lin | gradual | "
+             "energy | final w |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in result["rows"].items():
-        cells = [r["hold_target"], r["fid_k"], r["fid_m"], r["source_share"], r["target_prob_end"],
+        cells = [r["hold_target"], r["fid_k"], r["fid_m"], r["fid_k_matched"], r["fid_m_matched"],
+                 r["source_share"], r["target_prob_end"],
                  r["rise_ratio"], r["gradual"], r["energy_total"], r["final_weights"]]
         lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
     lines += ["", f"Spearman rank correlation with the source share over the {len(result['rows'])} rows: "
-              f"FID_k {rho['fid_k']:.2f}, FID_m {rho['fid_m']:.2f}.", ""]
+              f"FID_k {rho['fid_k']:.2f}, FID_m {rho['fid_m']:.2f}; share-matched FID_k {rho['fid_k_matched']:.2f}, "
+              f"FID_m {rho['fid_m_matched']:.2f}.", ""]
     path.write_text("\n".join(lines))
     return path
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--num-clips", type=int, default=300)
+    parser.add_argument("--num-clips", type=int, default=600)
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
     parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")

@@ -56,6 +56,21 @@ def test_ground_truth_draws_are_balanced_and_disjoint():
         evaluate.ground_truth_draws(labels, ("a", "b", "c"), ["z"], 4)
 
 
+def test_share_matched_draw_has_the_class_mix_and_the_reference_halves():
+    labels = np.repeat([0, 1, 2], [40, 12, 30])
+    indices, info = evaluate.share_matched_draw(labels, ["a", "b", "c"], {"a": 0.7, "b": 0.2, "c": 0.1}, 20)
+    assert len(indices) == 20 and np.bincount(labels[indices], minlength=3).tolist() == [14, 4, 2]
+    reference, second, _ = evaluate.ground_truth_draws(labels, ["a", "b", "c"], ["a", "b", "c"], 30)
+    assert not set(indices) & set(second)  # from the reference halves, never the Ground Truth row's
+    assert info["a"] == {"count": 14, "with_replacement": False}
+    assert evaluate.share_matched_draw(labels, ["a", "b", "c"], {"b": 1.0}, 20)[1]["b"]["with_replacement"]
+    rounded, _ = evaluate.share_matched_draw(labels, ["a", "b", "c"], {"a": 1 / 3, "b": 1 / 3, "c": 1 / 3}, 10)
+    assert len(rounded) == 10
+    for bad in ({"d": 1.0}, {"a": -0.1, "b": 1.0}, {"a": 0.0}):
+        with pytest.raises(ValueError, match="`shares`"):
+            evaluate.share_matched_draw(labels, ["a", "b", "c"], bad, 10)
+
+
 def test_rise_length_of_a_ramp_a_step_and_a_flat_curve():
     ramp = np.concatenate([np.zeros(10), np.linspace(0, 1, 41), np.ones(10)])
     assert rise_length(ramp) == pytest.approx(0.8 * 40)
@@ -179,12 +194,16 @@ def test_held_target_runs_every_method_over_the_first_segments():
     windows = toy_windows()
     classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
     config = evaluate.CompareConfig(num_clips=8, num_segments=4, num_inference_steps=2, batch_size=2,
-                                    hold_target=2, methods=("linear", "step", "mdpa"))
+                                    hold_target=2, methods=("linear", "step", "mdpa"), share_matched=True)
     results = evaluate.compare(model, None, CLASSES, windows, classifier, config)
     weights = {m: np.asarray(s["weights_per_step"]) for m, s in results["methods"].items()}
     assert np.allclose(weights["linear"], [0.0, 0.5, 1.0, 1.0]) and np.allclose(weights["step"], [0, 1, 1, 1])
     assert (weights["mdpa"][:, 0] == 0).all() and (weights["mdpa"][:, 2:] == 1).all()
     assert results["config"]["hold_target"] == 2
+    for scores in [results["ground_truth"], *results["methods"].values()]:  # share-matched FIDs on request
+        assert np.isfinite(scores["fid_k_matched"]) and np.isfinite(scores["fid_m_matched"])
+        assert sum(v["count"] for v in scores["matched_draw"].values()) == 8
+    assert "FID_m sm" in evaluate.format_table(results)
     for bad, match in (({"hold_target": 3}, "1 .. K - 2 = 2"), ({"hold_target": 2, "continuation": True}, "cannot"),
                        ({"methods": ("cosine",)}, "subset")):
         with pytest.raises(ValueError, match=match):

@@ -19,11 +19,13 @@ and the same seeds, segments and stitching for every method. The protocol:
   length), the joint-velocity jump at segment seams as a percentile of the data's frame-to-frame
   distribution, and control energy, overlap cost and objective per denoising step.
 
-Two protocol options for diagnosis (`benchmarks/results/compare_held_target.md`): ``hold_target=2``
+Protocol options for diagnosis (`benchmarks/results/compare_held_target.md`): ``hold_target=2``
 (``--hold-target 2``) holds the target over the last two segments for every method, so the whole last window is
 the target as the whole first one is the source (hard stitching gives the paper's pinned last segment only its
 last L - o frames); the ``step`` row (``--methods ... step``) switches to the target right after the source
-segment, the abrupt reference that per-window FID rewards.
+segment, the abrupt reference that per-window FID rewards. ``share_matched=True`` (``--share-matched``) also
+scores every row against data windows with the class mix the classifier reads in its own windows
+(`share_matched_draw`), which separates how data-like the windows are from which classes they show.
 
 Generation shards the sequences over `accelerate` processes (``accelerate launch -m dpa_edge.evaluate`` on
 GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each process runs a slice of the
@@ -120,6 +122,7 @@ __all__ = [
     "protocol_counts",
     "seam_frames",
     "seam_metrics",
+    "share_matched_draw",
     "timeline_waypoints",
     "transition_pairs",
     "velocity_jumps",
@@ -133,6 +136,8 @@ reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
 MIN_TIMELINE = 3
 """A timeline row passes through at least this many classes (two are the ordinary transition rows)."""
 CLIP_SEED_OFFSET = 20_000_003
+SHARE_MATCHED_SEED_OFFSET = 30_000_001
+"""The share-matched GT draws (`share_matched_draw`) use a generator seeded ``seed + SHARE_MATCHED_SEED_OFFSET``."""
 """The continuation row's clips are shuffled by a generator seeded ``seed + CLIP_SEED_OFFSET``."""
 FRAME_TIMES = ("data", "reference")
 SOURCE_CLASS = "everyday"
@@ -172,6 +177,8 @@ class CompareConfig:
         timeline: class names of the ``mdpa-timeline`` row (3 to K of them; None: no such row).
         timeline_segments: their waypoint segments (default evenly spaced, `timeline_waypoints`).
         continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
+        share_matched: also score every row against a GT draw with the class mix the classifier reads in its
+            windows (``fid_k_matched``, ``fid_m_matched``; `share_matched_draw`).
     """
 
     num_clips: int = 1000
@@ -195,6 +202,7 @@ class CompareConfig:
     timeline_segments: tuple[int, ...] | None = None
     continuation: bool = False
     hold_target: int = 1
+    share_matched: bool = False
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -340,6 +348,45 @@ def ground_truth_draws(labels: np.ndarray, classes: Sequence[str], cover: Sequen
         info[name] = {"count": int(count), "pools": [len(first_half), len(second_half)],
                       "with_replacement": bool(replaced_a or replaced_b)}
     return np.concatenate(reference), np.concatenate(second), info
+
+
+def share_matched_draw(labels: np.ndarray, classes: Sequence[str], shares: dict[str, float], num_clips: int,
+                       seed: int = 0, block: int = 6) -> tuple[np.ndarray, dict]:
+    """Data windows whose class mix is `shares` (the classifier's reading of a method's windows).
+
+    FID against this draw compares a method's windows with data of the same class mix, which takes the mix out
+    of the score and leaves how data-like the windows are. Drawn from the same halves as the reference draw of
+    `ground_truth_draws` (disjoint from the Ground Truth row's), with replacement where a half is too small.
+
+    Args:
+        labels: (N,) class index of each data window, as in `ground_truth_draws`.
+        classes: the data's class names.
+        shares: ``{class: fraction}``, non-negative, summing to > 0 (classes of the data only).
+        num_clips: windows to draw, split over the classes by largest remainders.
+        seed: seeds the draw (offset by `SHARE_MATCHED_SEED_OFFSET`).
+        block: as in `ground_truth_draws` (the same halves).
+
+    Returns:
+        ``(indices, info)``; info per drawn class: the count and whether it was drawn with replacement.
+    """
+    unknown = sorted(set(shares) - set(classes))
+    if unknown or any(not v >= 0 for v in shares.values()) or not sum(shares.values()) > 0:
+        raise ValueError(f"`shares` must map classes of {list(classes)} to fractions >= 0 with a positive sum, "
+                         f"got {shares}")
+    names = [c for c in classes if shares.get(c, 0) > 0]
+    exact = num_clips * np.array([shares[c] for c in names]) / sum(shares[c] for c in names)
+    counts = np.floor(exact).astype(int)
+    counts[np.argsort(counts - exact)[: num_clips - counts.sum()]] += 1  # largest remainders first
+    rng = np.random.default_rng(seed + SHARE_MATCHED_SEED_OFFSET)
+    drawn, info = [], {}
+    for name, count in zip(names, counts.tolist()):
+        if count == 0:
+            continue
+        pool, _ = _split_halves(np.flatnonzero(np.asarray(labels) == list(classes).index(name)), block)
+        indices, replaced = _draw(pool, count, rng)
+        drawn.append(indices)
+        info[name] = {"count": count, "with_replacement": bool(replaced)}
+    return np.concatenate(drawn), info
 
 
 # seam metrics
@@ -589,14 +636,25 @@ def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, clas
     positions = features_to_positions(features)
     clips = slice_windows(positions, segment_length, segment_length // 2).flatten(0, 1)[: config.num_clips]
     seams = seam_frames(config.num_segments, segment_length, segment_length // 2)
+    shares = clip_classes(classifier, clips)
     return {
         **_distribution_scores(clips.numpy(), gt["reference_features"], config),
-        "clip_classes": clip_classes(classifier, clips),
+        **(_share_matched_scores(clips.numpy(), shares, gt, config) if config.share_matched else {}),
+        "clip_classes": shares,
         **_transition_scores(positions, records, classifier, config),
         **seam_metrics(positions.numpy(), seams, gt["jumps"], FPS),
         **{f"pose_{k}": v for k, v in seam_metrics(_pose(positions.numpy()), seams, gt["pose_jumps"], FPS).items()},
         **_control_scores(records),
     }
+
+
+def _share_matched_scores(clips_z_up: np.ndarray, shares: dict, gt: dict, config: CompareConfig) -> dict:
+    """FID_k and FID_m against a GT draw with the class mix `shares` (`share_matched_draw`)."""
+    indices, info = share_matched_draw(gt["labels"], gt["classes"], shares, len(clips_z_up), config.seed,
+                                       config.gt_block)
+    kinetic, geometric, _ = _features(clips_z_up, config)
+    return {"fid_k_matched": metrics.fid(gt["all_features"][0][indices], kinetic),
+            "fid_m_matched": metrics.fid(gt["all_features"][1][indices], geometric), "matched_draw": info}
 
 
 def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfig,
@@ -610,8 +668,12 @@ def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfi
     row["clip_classes"] = clip_classes(classifier, positions[second])
     jumps = velocity_jumps(positions[reference], FPS)
     pose_jumps = velocity_jumps(_pose(positions[reference]), FPS)
-    return {"reference_features": (kinetic, geometric), "jumps": jumps, "pose_jumps": pose_jumps, "row": row,
-            "draw": info}
+    out = {"reference_features": (kinetic, geometric), "jumps": jumps, "pose_jumps": pose_jumps, "row": row,
+           "draw": info, "labels": windows.labels.numpy(), "classes": list(windows.classes)}
+    if config.share_matched:
+        out["all_features"] = _features(positions, config)[:2]
+        row.update(_share_matched_scores(positions[second], row["clip_classes"], out, config))
+    return out
 
 
 def _pose(positions: np.ndarray) -> np.ndarray:
@@ -995,6 +1057,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "spaced: 0, K//2, K-1 for three), or with segments: everyday:0,martial:2,climb:4")
     parser.add_argument("--continuation", action="store_true",
                         help="add an M-DPA row continuing real held-out clips of the source class (first segment)")
+    parser.add_argument("--share-matched", action="store_true",
+                        help="also give every row's FIDs against GT windows with the class mix of its own windows")
     return parser
 
 
@@ -1035,7 +1099,8 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          batch_size=args.batch_size, methods=tuple(args.methods),
                          timeline=args.timeline[0] if args.timeline else None,
                          timeline_segments=args.timeline[1] if args.timeline else None,
-                         continuation=args.continuation, hold_target=args.hold_target)
+                         continuation=args.continuation, hold_target=args.hold_target,
+                         share_matched=args.share_matched)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -24,7 +24,8 @@ _COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m"
             ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
             ("source_prob_start", "P_src(0)"), ("target_prob_end", "P_tgt(T)"), ("rise_frames", "rise"),
             ("rise_ratio", "rise/lin"), ("max_drop", "drop"), ("seam_percentile", "seam pct"),
-            ("seam_ratio", "seam/int"), ("energy_total", "energy"))
+            ("seam_ratio", "seam/int"), ("energy_total", "energy"), ("fid_k_matched", "FID_k sm"),
+            ("fid_m_matched", "FID_m sm"))
 
 
 def _cell(value) -> str:
