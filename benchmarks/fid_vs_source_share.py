@@ -21,12 +21,10 @@ import argparse
 import time
 from pathlib import Path
 
-import torch
 from scipy.stats import spearmanr
-from sweep_mdpa import SWEEP_SEED
+from sweep_mdpa import SWEEP_SEED, validation_inputs
 
 from dpa_edge import evaluate
-from dpa_edge.data import embedded_windows
 
 SCHEDULES = ("linear", "sigmoid", "sine", "step", "mdpa")
 OVERLAP_ONLY = {**evaluate.DEFAULT_MDPA, "energy_weight": 0.0}
@@ -108,11 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    bundle = evaluate.load_model(args.model)
-    windows = embedded_windows("train", window=bundle[0].config.seq_len)
-    classifier = evaluate.load_classifier(args.classifier, windows)
-    result = run(bundle, windows, classifier, args.num_clips)
+    result = run(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips)
     if result is None:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)

@@ -48,6 +48,14 @@ KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_p
         "seam_percentile", "seam_ratio", "energy_total", "overlap_cost_total", "weights_per_step", "curve")
 
 
+def validation_inputs(model: Path | None, classifier: Path | None, threads: int) -> tuple:
+    """``(model bundle, training windows, classifier)``: what a training-split validation run needs."""
+    torch.set_num_threads(threads)
+    bundle = evaluate.load_model(model)
+    windows = embedded_windows("train", window=bundle[0].config.seq_len)
+    return bundle, windows, evaluate.load_classifier(classifier, windows)
+
+
 def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict) -> dict:
     config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa)
     results = evaluate.compare(*bundle, windows, classifier, config)
@@ -122,11 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    bundle = evaluate.load_model(args.model)
-    windows = embedded_windows("train", window=bundle[0].config.seq_len)
-    classifier = evaluate.load_classifier(args.classifier, windows)
-    result = sweep(bundle, windows, classifier, args.num_clips, args.settings)
+    result = sweep(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips, args.settings)
     if result is None:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)

@@ -568,10 +568,10 @@ def _features(clips_z_up: np.ndarray, config: CompareConfig) -> tuple[np.ndarray
     return kinetic, geometric, positions
 
 
-def _distribution_scores(clips_z_up: np.ndarray, reference: tuple[np.ndarray, np.ndarray],
+def _distribution_scores(features: tuple[np.ndarray, np.ndarray, np.ndarray], reference: tuple[np.ndarray, np.ndarray],
                          config: CompareConfig) -> dict:
-    """FID_k, FID_m (with counts), Div_k, Div_m and acceleration/jerk statistics of clips."""
-    kinetic, geometric, positions = _features(clips_z_up, config)
+    """FID_k, FID_m (with counts), Div_k, Div_m and acceleration/jerk statistics of clips' `_features`."""
+    kinetic, geometric, positions = features
     diversity = {"num_pairs": config.diversity_pairs, "seed": config.seed}
     return {
         "fid_k": metrics.fid(reference[0], kinetic),
@@ -637,9 +637,10 @@ def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, clas
     clips = slice_windows(positions, segment_length, segment_length // 2).flatten(0, 1)[: config.num_clips]
     seams = seam_frames(config.num_segments, segment_length, segment_length // 2)
     shares = clip_classes(classifier, clips)
+    clip_features = _features(clips.numpy(), config)
     return {
-        **_distribution_scores(clips.numpy(), gt["reference_features"], config),
-        **(_share_matched_scores(clips.numpy(), shares, gt, config) if config.share_matched else {}),
+        **_distribution_scores(clip_features, gt["reference_features"], config),
+        **(_share_matched_scores(clip_features, shares, gt, config) if config.share_matched else {}),
         "clip_classes": shares,
         **_transition_scores(positions, records, classifier, config),
         **seam_metrics(positions.numpy(), seams, gt["jumps"], FPS),
@@ -648,11 +649,11 @@ def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, clas
     }
 
 
-def _share_matched_scores(clips_z_up: np.ndarray, shares: dict, gt: dict, config: CompareConfig) -> dict:
-    """FID_k and FID_m against a GT draw with the class mix `shares` (`share_matched_draw`)."""
-    indices, info = share_matched_draw(gt["labels"], gt["classes"], shares, len(clips_z_up), config.seed,
+def _share_matched_scores(features: tuple[np.ndarray, ...], shares: dict, gt: dict, config: CompareConfig) -> dict:
+    """FID_k and FID_m of clips' `_features` against a GT draw with the class mix `shares` (`share_matched_draw`)."""
+    kinetic, geometric = features[:2]
+    indices, info = share_matched_draw(gt["labels"], gt["classes"], shares, len(kinetic), config.seed,
                                        config.gt_block)
-    kinetic, geometric, _ = _features(clips_z_up, config)
     return {"fid_k_matched": metrics.fid(gt["all_features"][0][indices], kinetic),
             "fid_m_matched": metrics.fid(gt["all_features"][1][indices], geometric), "matched_draw": info}
 
@@ -664,7 +665,8 @@ def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfi
                                                  seed=config.seed, block=config.gt_block)
     positions = window_positions(windows).numpy()
     kinetic, geometric, _ = _features(positions[reference], config)
-    row = _distribution_scores(positions[second], (kinetic, geometric), config)
+    second_features = _features(positions[second], config)
+    row = _distribution_scores(second_features, (kinetic, geometric), config)
     row["clip_classes"] = clip_classes(classifier, positions[second])
     jumps = velocity_jumps(positions[reference], FPS)
     pose_jumps = velocity_jumps(_pose(positions[reference]), FPS)
@@ -672,7 +674,7 @@ def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfi
            "draw": info, "labels": windows.labels.numpy(), "classes": list(windows.classes)}
     if config.share_matched:
         out["all_features"] = _features(positions, config)[:2]
-        row.update(_share_matched_scores(positions[second], row["clip_classes"], out, config))
+        row.update(_share_matched_scores(second_features, row["clip_classes"], out, config))
     return out
 
 
