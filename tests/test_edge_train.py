@@ -113,6 +113,37 @@ def test_resume_refuses_a_changed_config_and_a_fresh_run_refuses_an_old_one(tmp_
         run(TINY, tmp_path / "empty", windows, resume=True)
 
 
+def test_init_from_starts_a_new_run_at_an_exported_model(tmp_path, windows):
+    run(TINY, tmp_path / "base", windows)
+    exported = tmp_path / "base" / training.MODEL_SUBDIR
+    half = WindowSet(windows.local_rotations[:12], windows.root_positions[:12] * 2, windows.labels[:12],
+                     windows.classes, windows.clip_names[:12])  # other statistics than the base's data
+    tuned = run(replace(TINY, max_steps=2), tmp_path / "tuned", half, init_from=exported)
+    assert tuned.step == 2  # a fresh step count (the base ran 6)
+    base_model, base_normalizer = training.load_model_with_normalizer(exported)
+    tuned_model, tuned_normalizer = training.load_model_with_normalizer(tuned.model_dir)
+    assert torch.equal(base_normalizer.data_min, tuned_normalizer.data_min)  # the model's own normalisation
+    base, after = base_model.state_dict(), tuned_model.state_dict()
+    change = max((after[k] - base[k]).abs().max().item() for k in base)
+    assert 0 < change < 0.1  # two small steps from the exported weights, not a fresh initialisation
+    assert json.loads((tuned.model_dir / training.TRAINING_FILE).read_text())["init_from"] == str(exported)
+
+
+def test_init_from_refuses_another_architecture_other_classes_and_resume(tmp_path, windows):
+    run(TINY, tmp_path / "base", windows)
+    exported = tmp_path / "base" / training.MODEL_SUBDIR
+    with pytest.raises(ValueError, match=r"differs in \['latent_dim'\] \(latent_dim=16\)"):
+        run(replace(TINY, latent_dim=32), tmp_path / "wide", windows, init_from=exported)
+    renamed = WindowSet(windows.local_rotations, windows.root_positions, windows.labels, ("a", "b", "z"),
+                        windows.clip_names)
+    with pytest.raises(ValueError, match=r"has classes \['a', 'b', 'c'\] but the data has \['a', 'b', 'z'\]"):
+        run(TINY, tmp_path / "other", renamed, init_from=exported)
+    with pytest.raises(ValueError, match="pass one of them"):
+        run(TINY, tmp_path / "base", windows, resume=True, init_from=exported)
+    with pytest.raises(FileNotFoundError, match="no classes.json"):
+        run(TINY, tmp_path / "bare", windows, init_from=tmp_path)
+
+
 # ----------------------------------------------------------------------------------------------- checkpoints
 
 

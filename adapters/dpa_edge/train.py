@@ -38,7 +38,7 @@ import torch
 from diffusers import DDPMScheduler
 from tqdm.auto import tqdm
 
-from dpa_edge.checkpoint import save_model_with_normalizer
+from dpa_edge.checkpoint import load_model_with_normalizer, save_model_with_normalizer
 from dpa_edge.data import (
     WindowSet,
     dataset_windows,
@@ -530,8 +530,36 @@ def _resolve_mixed_precision(setting: str) -> str:
     return setting
 
 
-def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str, Any] | None) -> _Run:
-    """Create the accelerator, model, EMA and optimizer, restored from `state` when resuming."""
+def load_init(directory: str | Path, config: TrainConfig) -> tuple[dict[str, torch.Tensor], MinMaxNormalizer,
+                                                                    tuple[str, ...]]:
+    """The weights, normaliser and classes of an exported model folder to fine-tune under `config`.
+
+    The folder's architecture must be the config's: the weights are loaded into a fresh `DanceDecoder`.
+    """
+    directory = Path(directory)
+    classes_path = directory / CLASSES_FILE
+    if not classes_path.is_file():
+        raise FileNotFoundError(f"no {CLASSES_FILE} in {directory}: `init_from` takes a model folder that "
+                                f"`dpa_edge.train` exported (weights, config.json, normaliser, classes)")
+    model, normalizer = load_model_with_normalizer(directory)
+    if normalizer is None:
+        raise ValueError(f"{directory} has no normaliser: fine-tuning must keep the model's own normalisation")
+    classes = tuple(json.loads(classes_path.read_text()))
+    nfeats = model.config.nfeats
+    expected = config.model_kwargs(nfeats, len(classes), model.config.sigma_data)
+    changed = sorted(k for k, v in expected.items() if model.config.get(k) != v)
+    if changed:
+        raise ValueError(f"cannot fine-tune {directory} with this config: its model differs in {changed} "
+                         f"({', '.join(f'{k}={model.config.get(k)!r}' for k in changed)})")
+    return model.state_dict(), normalizer, classes
+
+
+def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str, Any] | None,
+               init_weights: dict[str, torch.Tensor] | None = None) -> _Run:
+    """Create the accelerator, model, EMA and optimizer, restored from `state` when resuming.
+
+    `init_weights` (fine-tuning) start the model and its EMA from those weights, with a fresh optimizer.
+    """
     from accelerate import Accelerator
 
     accelerator = Accelerator(mixed_precision=_resolve_mixed_precision(config.mixed_precision))
@@ -540,6 +568,8 @@ def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str,
                          f"{accelerator.num_processes} processes")
     torch.manual_seed(config.seed)
     model = DanceDecoder(**config.model_kwargs(data.features.shape[-1], len(data.classes), data.sigma_data))
+    if init_weights is not None:
+        model.load_state_dict(init_weights)
     ema = deepcopy(model).requires_grad_(False).eval()
     if state is not None:
         model.load_state_dict(state["model"])
@@ -648,8 +678,8 @@ def final_losses(history: Sequence[dict[str, float]], last: int = 10) -> dict[st
 
 
 def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = None, resume: bool = False,
-          max_minutes: float | None = None, quiet: bool = False, aist_dir: str | None = None,
-          amass_dir: str | None = None, command: str | None = None) -> TrainResult:
+          init_from: str | Path | None = None, max_minutes: float | None = None, quiet: bool = False,
+          aist_dir: str | None = None, amass_dir: str | None = None, command: str | None = None) -> TrainResult:
     """Train (or resume) a class-conditioned `DanceDecoder` and export its EMA weights to `out`/model.
 
     Args:
@@ -657,6 +687,8 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
         out: the output directory (see the module docstring for its layout).
         windows: training windows; default `config.dataset`'s training split.
         resume: continue from `out`/training_state.pt (its model, EMA, optimizer and step).
+        init_from: fine-tune an exported model folder (same architecture): its weights start the model and
+            the EMA, its normaliser is kept, the optimizer and the step count start afresh.
         max_minutes: stop after this much wall time (this session), with a checkpoint and an export.
         quiet: no progress bar.
         aist_dir: AIST++ motions folder of the ``aist_amass`` data set.
@@ -668,16 +700,25 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
     """
     out = Path(out)
     checkpoint_path = out / CHECKPOINT_FILE
+    if resume and init_from is not None:
+        raise ValueError("`resume` continues this run's own checkpoint and `init_from` starts a new run from a "
+                         "model folder: pass one of them")
     state = load_checkpoint(checkpoint_path) if resume else None
     if state is None and checkpoint_path.exists():
         raise ValueError(f"{out} already holds a run ({CHECKPOINT_FILE}); pass --resume or choose another --out")
     windows = load_windows(config, aist_dir, amass_dir) if windows is None else windows
     normalizer = _normalizer_from_state(state["normalizer"]) if state is not None else None
+    init_weights = None
+    if init_from is not None:
+        init_weights, normalizer, init_classes = load_init(init_from, config)
+        if init_classes != tuple(windows.classes):
+            raise ValueError(f"the model in {init_from} has classes {list(init_classes)} but the data has "
+                             f"{list(windows.classes)}")
     data = prepare_data(windows, config, normalizer)
     config = replace(config, num_classes=len(data.classes))
     if state is not None:
         check_resumable(TrainConfig.from_dict(state["config"]), config)
-    run = _build_run(config, data, out, state)
+    run = _build_run(config, data, out, state, init_weights)
     total = config.total_steps(len(data.labels))
     deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
     start_step, session_start = run.step, time.monotonic()
@@ -686,6 +727,8 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
     if run.step > start_step and run.step % config.checkpoint_every:
         _save(run)
     metadata = _metadata(run, reason, total, run.step - start_step, session_s, command)
+    if init_from is not None:
+        metadata["init_from"] = str(init_from)
     result = TrainResult(run.step, reason, run.elapsed_s, metadata["final_losses"], out / MODEL_SUBDIR,
                          out / LOG_FILE)
     if run.accelerator.is_main_process:
@@ -744,6 +787,8 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--steps", type=int, help="optimizer steps (overrides the config's max_steps)")
     parser.add_argument("--max-minutes", type=float, help="stop after this many minutes, saving everything")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    parser.add_argument("--init-from", metavar="MODEL_DIR",
+                        help="fine-tune an exported model folder (same architecture; fresh optimizer and step count)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--batch-size", type=int, help="override the config's batch size")
@@ -784,7 +829,8 @@ def run_from_args(args: argparse.Namespace, command: str | None = None) -> int:
         config = config_from_args(args)
         if args.threads is not None:
             torch.set_num_threads(args.threads)
-        result = train(config, args.out, resume=args.resume, max_minutes=args.max_minutes, quiet=args.quiet,
+        result = train(config, args.out, resume=args.resume, init_from=args.init_from,
+                       max_minutes=args.max_minutes, quiet=args.quiet,
                        aist_dir=args.aist_dir, amass_dir=args.amass_dir, command=command)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
