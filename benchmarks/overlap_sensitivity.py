@@ -6,7 +6,7 @@ When ``e ~ c b`` with ``c < 1``, agreement asks for ``w_k ~ c w_k+1``, a sag tow
 This runs M-DPA with the evaluation's knobs (everyday -> each target class, EDGE's DDIM) and prints, per step,
 ``|e_k+1| / |b_k|`` on the seams between free segments and the weighted energy's share of the overlap cost in J.
 
-    python benchmarks/overlap_sensitivity.py [--batch 8] [--segments 5] [--seed 0]
+    python benchmarks/overlap_sensitivity.py [--model DIR] [--batch 8] [--segments 5] [--seed 0]
 """
 
 from __future__ import annotations
@@ -44,11 +44,12 @@ class RecordingGuidance(ControlEnergyGuidance):
 @torch.no_grad()
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--model", help="model folder (default: the shipped default)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--segments", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    model, normalizer, classes = evaluate.load_model(None)
+    model, normalizer, classes = evaluate.load_model(args.model)
     config = evaluate.CompareConfig(num_segments=args.segments)
     sampler = evaluate._sampler(model, normalizer, config)
     free = slice(1, args.segments - 2)  # seams between two free segments (the pinned ones have no dx)

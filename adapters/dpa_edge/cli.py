@@ -396,7 +396,7 @@ def _demo_classes(classes: Sequence[str]) -> tuple[str, str]:
 def _seam_jump(transition: Transition) -> float | None:
     """Mean joint-velocity jump (m/s^2) at the segment seams, from `dpa_edge.evaluate` (None if unavailable)."""
     try:
-        from dpa_edge.evaluate import seam_frames, velocity_jumps
+        from dpa_edge.protocol import seam_frames, velocity_jumps
     except ImportError:
         return None
     jumps = velocity_jumps(transition.motion.joints.numpy(), transition.motion.fps)

@@ -12,6 +12,7 @@ and the same seeds, segments and stitching for every method. The protocol:
   class's pool split into two disjoint halves (alternating blocks of consecutive windows); the reference
   draw comes from one half and the Ground Truth row's draw from the other, with replacement when a half is
   smaller than the draw (said in the output).
+  The pairs, counts, draws, seam and gradualness rules are `dpa_edge.protocol`'s (re-exported here).
 - Features from FK joint positions, root-relative, Y-up (`dpa_edge.metrics`), frame time 1/fps of the data
   by default (``frame_time="reference"``: the references' 1/60); every FID is printed with its counts.
 - Beyond the paper: a classifier's target probability along each sequence (`dpa_edge.classifier`: source
@@ -83,6 +84,19 @@ from dpa_edge.classifier import (
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.model import DanceDecoder
+from dpa_edge.protocol import (
+    GRADUAL_FRACTION,
+    continuation_clips,
+    gradualness,
+    ground_truth_draws,
+    protocol_counts,
+    seam_frames,
+    seam_metrics,
+    share_matched_draw,
+    timeline_waypoints,
+    transition_pairs,
+    velocity_jumps,
+)
 from dpa_edge.report import EXTRA_ROWS, LABELS, format_table, plot_figures, write_json
 from dpa_edge.representation import (
     FPS,
@@ -102,7 +116,6 @@ from dpa_guidance import (
     edge_scheduler,
     slice_windows,
 )
-from dpa_guidance.timeline import check_timeline_indices
 
 __all__ = [
     "EXTRA_ROWS",
@@ -133,16 +146,7 @@ METHODS = ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")
 DIAGNOSTIC_METHODS = ("step",)
 """Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
 reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
-MIN_TIMELINE = 3
-"""A timeline row passes through at least this many classes (two are the ordinary transition rows)."""
-CLIP_SEED_OFFSET = 20_000_003
-SHARE_MATCHED_SEED_OFFSET = 30_000_001
-"""The share-matched GT draws (`share_matched_draw`) use a generator seeded ``seed + SHARE_MATCHED_SEED_OFFSET``."""
-"""The continuation row's clips are shuffled by a generator seeded ``seed + CLIP_SEED_OFFSET``."""
 FRAME_TIMES = ("data", "reference")
-SOURCE_CLASS = "everyday"
-GRADUAL_FRACTION = 0.5
-"""M-DPA's rise must span at least this fraction of the linear schedule's (the gradualness requirement)."""
 DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": None, "init": "ramp"}
 """M-DPA's knobs for the evaluation, chosen by ``benchmarks/sweep_mdpa.py`` on the training split of the shipped
 default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults without the trust region
@@ -229,218 +233,6 @@ class CompareConfig:
             timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
         elif self.timeline_segments is not None:
             raise ValueError("`timeline_segments` needs `timeline` (the class names of the waypoints)")
-
-
-# protocol
-
-
-def transition_pairs(classes: Sequence[str], source: str | None = None,
-                     targets: Sequence[str] | None = None) -> list[tuple[str, str]]:
-    """Every transition pair the classes allow: `source` -> each target (default every other class).
-
-    Args:
-        classes: the model's class names.
-        source: the source class; defaults to ``"everyday"`` when present, else ``classes[0]``.
-        targets: the target classes; default all classes but the source.
-
-    Returns:
-        ``[(source, target), ...]`` in class order.
-    """
-    classes = list(classes)
-    source = (SOURCE_CLASS if SOURCE_CLASS in classes else classes[0]) if source is None else source
-    if source not in classes:
-        raise ValueError(f"unknown source class {source!r}; the model has {classes}")
-    targets = [c for c in classes if c != source] if targets is None else list(targets)
-    bad = [t for t in targets if t not in classes or t == source]
-    if bad or not targets:
-        raise ValueError(f"`targets` must be classes other than the source {source!r} among {classes}, got {targets}")
-    return [(source, t) for t in targets]
-
-
-def timeline_waypoints(names: Sequence[str], num_segments: int, segments: Sequence[int] | None = None,
-                       classes: Sequence[str] | None = None) -> list[tuple[str, int]]:
-    """The timeline row's ``[(class, segment), ...]``: 3 to K classes, evenly spaced by default (0, K//2, K-1).
-
-    Args:
-        names: the classes in order (repeats allowed, e.g. a return to the source).
-        num_segments: K.
-        segments: the waypoint segments (0 first, K - 1 last, strictly increasing); default
-            ``round_half_up(j (K - 1) / (J - 1))``.
-        classes: the model's class names; given, unknown names are refused (listing them).
-
-    Raises:
-        ValueError: fewer than `MIN_TIMELINE` or more than K names, unknown names, bad segments.
-    """
-    if isinstance(names, str):
-        raise ValueError(f"`timeline` must be a sequence of class names, got the string {names!r}")
-    names, K = list(names), int(num_segments)
-    if not MIN_TIMELINE <= len(names) <= K:
-        raise ValueError(f"`timeline` needs {MIN_TIMELINE} to K = {K} class names (at most one waypoint per "
-                         f"segment), got {len(names)}: {names}")
-    unknown = [n for n in names if classes is not None and n not in classes]
-    if unknown:
-        raise ValueError(f"unknown timeline class(es) {unknown}; the model's classes are: {', '.join(classes)}")
-    J = len(names)
-    if segments is None:
-        segments = [(2 * j * (K - 1) + J - 1) // (2 * (J - 1)) for j in range(J)]
-    if len(segments) != J:
-        raise ValueError(f"`timeline_segments` must give one segment per class ({J}), got {list(segments)}")
-    return list(zip(names, check_timeline_indices(list(segments), K)))
-
-
-def protocol_counts(num_clips: int, num_segments: int, segment_length: int, overlap: int,
-                    stride: int) -> tuple[int, int]:
-    """``(windows per long sequence, long sequences)`` for N clips after re-slicing.
-
-    A sequence of K segments overlapping by o has ``L + (K-1)(L-o)`` frames and
-    ``(frames - L) // stride + 1`` windows; ceil(N / that) sequences give at least N windows.
-    """
-    frames = segment_length + (num_segments - 1) * (segment_length - overlap)
-    per_sequence = (frames - segment_length) // stride + 1
-    return per_sequence, math.ceil(num_clips / per_sequence)
-
-
-def _split_halves(members: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
-    """Alternate blocks of consecutive `members` between two halves (a single block is cut in two)."""
-    if len(members) <= block:
-        cut = max(1, len(members) // 2)
-        return members[:cut], members[cut:]
-    blocks = np.arange(len(members)) // block
-    return members[blocks % 2 == 0], members[blocks % 2 == 1]
-
-
-def _draw(pool: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
-    """`count` indices from `pool`: without replacement when it is large enough, else with."""
-    replace_ = len(pool) < count
-    return rng.choice(pool, size=count, replace=replace_), replace_
-
-
-def ground_truth_draws(labels: np.ndarray, classes: Sequence[str], cover: Sequence[str], num_clips: int,
-                       seed: int = 0, block: int = 6) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Two disjoint class-balanced draws of data windows: the reference and the Ground Truth row's.
-
-    Args:
-        labels: (N,) class index of each data window (windows of a class in clip and time order).
-        classes: the data's class names (`labels` index them).
-        cover: the classes to balance over (those the generated windows cover).
-        num_clips: windows per draw (split evenly over `cover`, the remainder to the first classes).
-        seed: seeds the draws.
-        block: consecutive windows per block; blocks alternate between the halves the two draws use.
-
-    Returns:
-        ``(reference indices, second indices, info)``; info gives per class the count drawn, the pool
-        sizes of the halves and whether a draw was with replacement.
-    """
-    rng = np.random.default_rng(seed)
-    reference, second, info = [], [], {}
-    for position, name in enumerate(cover):
-        if name not in classes:
-            raise ValueError(f"unknown class {name!r} in `cover`; the data has {list(classes)}")
-        members = np.flatnonzero(np.asarray(labels) == list(classes).index(name))
-        first_half, second_half = _split_halves(members, block)
-        if len(first_half) == 0 or len(second_half) == 0:
-            raise ValueError(f"class {name!r} has {len(members)} held-out windows; two disjoint draws need >= 2")
-        count = num_clips // len(cover) + (position < num_clips % len(cover))
-        drawn_a, replaced_a = _draw(first_half, count, rng)
-        drawn_b, replaced_b = _draw(second_half, count, rng)
-        reference.append(drawn_a)
-        second.append(drawn_b)
-        info[name] = {"count": int(count), "pools": [len(first_half), len(second_half)],
-                      "with_replacement": bool(replaced_a or replaced_b)}
-    return np.concatenate(reference), np.concatenate(second), info
-
-
-def share_matched_draw(labels: np.ndarray, classes: Sequence[str], shares: dict[str, float], num_clips: int,
-                       seed: int = 0, block: int = 6) -> tuple[np.ndarray, dict]:
-    """Data windows whose class mix is `shares` (the classifier's reading of a method's windows).
-
-    FID against this draw compares a method's windows with data of the same class mix, which takes the mix out
-    of the score and leaves how data-like the windows are. Drawn from the same halves as the reference draw of
-    `ground_truth_draws` (disjoint from the Ground Truth row's), with replacement where a half is too small.
-
-    Args:
-        labels: (N,) class index of each data window, as in `ground_truth_draws`.
-        classes: the data's class names.
-        shares: ``{class: fraction}``, non-negative, summing to > 0 (classes of the data only).
-        num_clips: windows to draw, split over the classes by largest remainders.
-        seed: seeds the draw (offset by `SHARE_MATCHED_SEED_OFFSET`).
-        block: as in `ground_truth_draws` (the same halves).
-
-    Returns:
-        ``(indices, info)``; info per drawn class: the count and whether it was drawn with replacement.
-    """
-    unknown = sorted(set(shares) - set(classes))
-    if unknown or any(not v >= 0 for v in shares.values()) or not sum(shares.values()) > 0:
-        raise ValueError(f"`shares` must map classes of {list(classes)} to fractions >= 0 with a positive sum, "
-                         f"got {shares}")
-    names = [c for c in classes if shares.get(c, 0) > 0]
-    exact = num_clips * np.array([shares[c] for c in names]) / sum(shares[c] for c in names)
-    counts = np.floor(exact).astype(int)
-    counts[np.argsort(counts - exact)[: num_clips - counts.sum()]] += 1  # largest remainders first
-    rng = np.random.default_rng(seed + SHARE_MATCHED_SEED_OFFSET)
-    drawn, info = [], {}
-    for name, count in zip(names, counts.tolist()):
-        if count == 0:
-            continue
-        pool, _ = _split_halves(np.flatnonzero(np.asarray(labels) == list(classes).index(name)), block)
-        indices, replaced = _draw(pool, count, rng)
-        drawn.append(indices)
-        info[name] = {"count": count, "with_replacement": bool(replaced)}
-    return np.concatenate(drawn), info
-
-
-# seam metrics
-
-
-def velocity_jumps(positions: np.ndarray, fps: float) -> np.ndarray:
-    """Joint-velocity change per frame, mean over joints: ``|p[t+1] - 2 p[t] + p[t-1]| fps^2``, (..., T-2).
-
-    Entry t-1 is the jump between the velocity into frame t and out of it.
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    second = positions[..., 2:, :, :] - 2 * positions[..., 1:-1, :, :] + positions[..., :-2, :, :]
-    return np.linalg.norm(second, axis=-1).mean(axis=-1) * fps**2
-
-
-def seam_frames(num_segments: int, segment_length: int, overlap: int) -> list[int]:
-    """First frame after each segment's end in the assembled sequence: ``k (L-o) + L``, k = 0..K-2.
-
-    Under hard stitching the overlaps are identical, so the only place two segments' own predictions meet
-    is where segment k ends and segment k+1 continues alone.
-    """
-    hop = segment_length - overlap
-    return [k * hop + segment_length for k in range(num_segments - 1)]
-
-
-def seam_metrics(positions: np.ndarray, seams: Sequence[int], data_jumps: np.ndarray, fps: float) -> dict:
-    """The velocity jump at segment seams against the data's own frame-to-frame distribution.
-
-    Args:
-        positions: (S, T, J, 3) joint positions of the assembled sequences (global, any up axis).
-        seams: the seam frames b (the jump between velocities p[b-1]-p[b-2] and p[b]-p[b-1]).
-        data_jumps: (M,) `velocity_jumps` of the data's frames, the reference distribution.
-        fps: the frame rate.
-
-    Returns:
-        ``seam_jump`` and ``interior_jump`` (mean m/s^2 at seams and elsewhere), ``data_jump`` (the data's
-        mean), ``seam_percentile`` (mean percentile of the seam jumps in the data's distribution) and its
-        median, ``seam_ratio`` (seam / interior).
-    """
-    jumps = velocity_jumps(positions, fps)
-    columns = [b - 2 for b in seams]
-    at_seams = jumps[:, columns].reshape(-1)
-    interior = np.delete(jumps, columns, axis=1).reshape(-1)
-    reference = np.sort(np.asarray(data_jumps, dtype=np.float64).reshape(-1))
-    percentiles = np.searchsorted(reference, at_seams, side="right") / len(reference) * 100
-    interior_mean = float(interior.mean()) if interior.size else math.nan
-    return {
-        "seam_jump": float(at_seams.mean()),
-        "interior_jump": interior_mean,
-        "data_jump": float(reference.mean()),
-        "seam_percentile": float(percentiles.mean()),
-        "seam_percentile_median": float(np.median(percentiles)),
-        "seam_ratio": float(at_seams.mean() / interior_mean) if interior_mean else math.nan,
-    }
 
 
 # generation
@@ -705,33 +497,6 @@ def _check_inputs(model: DanceDecoder, classes: Sequence[str], windows: WindowSe
                          f"{model.config.seq_len}")
 
 
-def gradualness(scores: dict, linear: dict) -> dict:
-    """Whether a method's transition stays gradual against the linear schedule's (the issue's requirement).
-
-    Over the transition pairs where both rise (per-pair mean curves), ``rise_ratio`` = the method's summed rise
-    length / the linear one's; gradual when ``rise_ratio >= GRADUAL_FRACTION`` and the pooled mean curve is
-    monotone within the tolerance.
-
-    Args:
-        scores: a method's scores (`compare`'s per-method dict).
-        linear: the linear schedule's scores.
-
-    Returns:
-        ``{"rise_ratio", "gradual"}``.
-    """
-    common = [p for p, v in linear["per_pair"].items()
-              if _finite(v["rise_frames"]) and _finite(scores["per_pair"].get(p, {}).get("rise_frames"))]
-    linear_rise = sum(linear["per_pair"][p]["rise_frames"] for p in common)
-    rise = sum(scores["per_pair"][p]["rise_frames"] for p in common)
-    ratio = rise / linear_rise if linear_rise > 0 else math.nan
-    return {"rise_ratio": ratio, "gradual": bool(scores["monotone"] and _finite(ratio) and ratio >= GRADUAL_FRACTION)}
-
-
-def _finite(value) -> bool:
-    """Whether `value` is a finite number (None and NaN are not)."""
-    return value is not None and math.isfinite(value)
-
-
 def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict) -> dict:
     """The JSON's ``config``: every protocol setting, stated."""
     length = model.config.seq_len
@@ -890,23 +655,6 @@ def waypoint_recognition(classifier: MotionClassifier, positions: torch.Tensor, 
             point["argmax_fraction" + suffix] = float((probabilities.argmax(dim=-1) == index).double().mean())
         out.append(point)
     return out
-
-
-def continuation_clips(windows: WindowSet, source: str, count: int, seed: int = 0, block: int = 6) -> np.ndarray:
-    """`count` held-out windows of `source` to continue, one per sequence (indices into `windows`).
-
-    They come from the half of the class's windows that the GT row draws from (`ground_truth_draws`), disjoint
-    from the reference draw; shuffled (seeded ``seed + CLIP_SEED_OFFSET``), distinct while the pool lasts, then
-    cycled.
-    """
-    if source not in windows.classes:
-        raise ValueError(f"no held-out windows of the source class {source!r}; the data has {list(windows.classes)}")
-    members = np.flatnonzero(windows.labels.numpy() == list(windows.classes).index(source))
-    pool = _split_halves(members, block)[1]
-    if len(pool) == 0:
-        raise ValueError(f"class {source!r} has {len(members)} held-out windows; continuation clips need >= 2")
-    order = np.random.default_rng(seed + CLIP_SEED_OFFSET).permutation(pool)
-    return order[np.arange(count) % len(order)]
 
 
 def _clip_features(windows: WindowSet, indices: np.ndarray, num_features: int) -> torch.Tensor:
