@@ -5,6 +5,8 @@ The overlap cost of seam k compares segment k's x0 tail with segment k+1's x0 he
 When ``e ~ c b`` with ``c < 1``, agreement asks for ``w_k ~ c w_k+1``, a sag toward the segment pinned at 0.
 This runs M-DPA with the evaluation's knobs (everyday -> each target class, EDGE's DDIM) and prints, per step,
 ``|e_k+1| / |b_k|`` on the seams between free segments and the weighted energy's share of the overlap cost in J.
+As the control, the same ratio in a single window without stitching (first o frames against the last o, on
+unconditional DDIM paths): near 1 there, so the asymmetry comes from stitching, not from the model's positions.
 
     python benchmarks/overlap_sensitivity.py [--model DIR] [--batch 8] [--segments 5] [--seed 0]
 """
@@ -16,7 +18,8 @@ import argparse
 import torch
 
 from dpa_edge import evaluate
-from dpa_guidance import ControlEnergyGuidance
+from dpa_edge.sampling import NULL_CLASS, make_model_fn
+from dpa_guidance import ControlEnergyGuidance, edge_scheduler
 
 PICKS = (5, 20, 40, 49)
 
@@ -42,6 +45,30 @@ class RecordingGuidance(ControlEnergyGuidance):
 
 
 @torch.no_grad()
+def window_halves_ratio(model, num_classes: int, source: int, batch: int, seed: int,
+                        steps: int = 50) -> list[list[float]]:
+    """Per step and class: |change of the first o frames| / |change of the last o| from the source class to it.
+
+    One window, no stitching, on the states of unconditional DDIM paths (EDGE's sampler).
+    """
+    model_fn, scheduler = make_model_fn(model), edge_scheduler()
+    scheduler.set_timesteps(steps)
+    generator = torch.Generator().manual_seed(seed)
+    length = model.config.seq_len
+    o = length // 2
+    x = torch.randn(batch, length, model.config.nfeats, generator=generator)
+    cond = torch.cat((torch.full((batch,), NULL_CLASS), torch.arange(num_classes).repeat_interleave(batch)))
+    ratios = []
+    for t in scheduler.timesteps:
+        out = model_fn(x.repeat(num_classes + 1, 1, 1), t.expand(len(cond)), cond).unflatten(0, (-1, batch))
+        change = out[1:] - out[1 + source]  # each class against the source (the source's own row is 0 / 0)
+        ratios.append((change[:, :, :o].flatten(1).norm(dim=1) / change[:, :, -o:].flatten(1).norm(dim=1)).tolist())
+        noise = torch.randn(x.shape, generator=generator)
+        x = scheduler.step(out[0], t, x, eta=1.0, use_clipped_model_output=True, variance_noise=noise).prev_sample
+    return ratios
+
+
+@torch.no_grad()
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model", help="model folder (default: the shipped default)")
@@ -64,6 +91,12 @@ def main() -> None:
         cells = [f"{' / '.join(f'{r:.2f}' for r in guidance.records[i][0][free].tolist())} "
                  f"({guidance.records[i][1]:.3f})" for i in PICKS]
         print(f"{target:>10}: " + "   ".join(cells))
+    source = classes.index("everyday")
+    control = window_halves_ratio(model, len(classes), source, args.batch * 4, args.seed)
+    print(f"control, one window without stitching: |first o change| / |last o change|, steps {PICKS}")
+    for c, target in enumerate(classes):
+        if c != source:
+            print(f"{target:>10}: " + "   ".join(f"{control[i][c]:.2f}" for i in PICKS))
 
 
 if __name__ == "__main__":
