@@ -113,6 +113,23 @@ def test_mirroring_reflects_positions_and_swaps_sides():
     torch.testing.assert_close(twice.local_rotations, windows.local_rotations)
 
 
+def test_cut_windows_keeps_every_frame_in_order_and_refuses_bad_lengths():
+    windows = w._stack_windows([_clip(frames=60, seed=4)], 30, 10, ("everyday",), {})
+    pieces = w.cut_windows(windows, 10)
+    n = len(windows)
+    assert len(pieces) == 3 * n and pieces.local_rotations.shape[1] == 10
+    for j in range(3):  # piece j of every window follows all pieces j - 1
+        torch.testing.assert_close(pieces.local_rotations[j * n : (j + 1) * n],
+                                   windows.local_rotations[:, 10 * j : 10 * (j + 1)], rtol=0, atol=0)
+        torch.testing.assert_close(pieces.root_positions[j * n : (j + 1) * n],
+                                   windows.root_positions[:, 10 * j : 10 * (j + 1)], rtol=0, atol=0)
+    assert pieces.labels.tolist() == windows.labels.tolist() * 3 and pieces.clip_names == windows.clip_names * 3
+    assert len(w.cut_windows(windows, 12)) == 2 * n  # the last 6 frames are dropped
+    for bad in (0, 31):
+        with pytest.raises(ValueError, match="frames"):
+            w.cut_windows(windows, bad)
+
+
 def test_heading_rotation_turns_about_the_first_root():
     windows = w._stack_windows([_clip(seed=4)], 30, 10, ("everyday",), {})
     turned = w.rotate_heading(windows, torch.full((len(windows),), math.pi / 2))

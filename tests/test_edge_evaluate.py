@@ -246,11 +246,12 @@ def extra_run(request):
     features = motion_to_features(windows.local_rotations, windows.root_positions)
     normalizer = MinMaxNormalizer.fit(features, root_velocity=request.param)
     classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    fine = MotionClassifier(classes=CLASSES, hidden=4, window=2).eval()
     config = evaluate.CompareConfig(num_clips=6, num_segments=3, num_inference_steps=2, batch_size=2,
                                     mdpa={"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"},
                                     methods=("linear", "mdpa"), targets=("dance",) if request.param else None,
                                     timeline=CLASSES, continuation=True)
-    return request.param, evaluate.compare(model, normalizer, CLASSES, windows, classifier, config)
+    return request.param, evaluate.compare(model, normalizer, CLASSES, windows, classifier, config, fine)
 
 
 def test_compare_adds_the_timeline_and_continuation_rows(extra_run, tmp_path):
@@ -286,6 +287,32 @@ def test_compare_adds_the_timeline_and_continuation_rows(extra_run, tmp_path):
     assert "| M-DPA timeline (everyday -> dance -> jump) |" in table and "| M-DPA continuation |" in table
     assert "waypoint dance at segment 1" in table and "known frames vs clip" in table
     assert len(evaluate.plot_figures(results, tmp_path / "plots")) == 3
+
+
+def test_the_fine_instrument_scores_every_row_with_its_own_window(extra_run):
+    _, results = extra_run
+    methods = results["methods"]
+    assert results["config"]["fine_instrument_frames"] == 2
+    for name, scores in methods.items():
+        fine = scores["fine"]
+        assert fine["frames"] == 2 and len(fine["curve"]) == len(fine["curve_centres"])
+        assert len(fine["curve"]) == len(scores["curve"]) + 2  # a window 2 frames shorter slides 2 more times
+        assert 0.0 <= fine["target_prob_end"] <= 1.0
+        assert ("gradual" in fine) == (name != "mdpa-timeline")  # gradualness needs the linear row of the pair
+    ratio = methods["linear"]["fine"]["rise_ratio"]
+    assert ratio == 1.0 or math.isnan(ratio)  # linear against itself (NaN where no pair rises)
+    assert "gradual fine" in evaluate.format_table(results)
+
+
+def test_fine_classifiers_train_on_cut_windows_and_loading_checks_their_length(tmp_path):
+    windows = toy_windows()
+    fine = evaluate.load_classifier(tmp_path / "fine", windows, frames=4)
+    assert fine.config.window == 4 and (tmp_path / "fine" / "config.json").is_file()
+    assert evaluate.load_classifier(tmp_path / "fine", frames=4).config.window == 4
+    with pytest.raises(ValueError, match="trained on 4-frame windows, not 2"):
+        evaluate.load_classifier(tmp_path / "fine", frames=2)
+    assert "gradual fine" not in evaluate.format_table(
+        {"ground_truth": {"fid_k": 1.0, "fid_m": 1.0, "num_generated": 1, "num_gt": 1}, "methods": {}})
 
 
 def test_optional_rows_leave_the_other_rows_as_they_were(extra_run, tiny_run):

@@ -26,7 +26,10 @@ the target as the whole first one is the source (hard stitching gives the paper'
 last L - o frames); the ``step`` row (``--methods ... step``) switches to the target right after the source
 segment, the abrupt reference that per-window FID rewards. ``share_matched=True`` (``--share-matched``) also
 scores every row against data windows with the class mix the classifier reads in its own windows
-(`share_matched_draw`), which separates how data-like the windows are from which classes they show.
+(`share_matched_draw`), which separates how data-like the windows are from which classes they show. A second
+transition instrument (``fine_classifier``, ``--fine-classifier DIR``): a classifier trained on 10-frame pieces of
+the training windows, slid with that window, scores every row's transition again (``fine`` in each row, its own
+gradualness against linear's); the 30-frame instrument averages a whole segment, so a hard switch passes its rule.
 
 Generation shards the sequences over `accelerate` processes (``accelerate launch -m dpa_edge.evaluate`` on
 GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each process runs a slice of the
@@ -81,7 +84,7 @@ from dpa_edge.classifier import (
     transition_metrics,
     window_positions,
 )
-from dpa_edge.data.windows import WindowSet
+from dpa_edge.data.windows import WindowSet, cut_windows
 from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.model import DanceDecoder
 from dpa_edge.protocol import (
@@ -147,6 +150,8 @@ DIAGNOSTIC_METHODS = ("step",)
 """Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
 reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
 FRAME_TIMES = ("data", "reference")
+FINE_FRAMES = 10
+"""Default window of the fine transition instrument (`compare`'s ``fine_classifier``): a third of a second."""
 DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": None, "init": "ramp"}
 """M-DPA's knobs for the evaluation, chosen by ``benchmarks/sweep_mdpa.py`` on the training split of the shipped
 default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults without the trust region
@@ -419,9 +424,15 @@ def clip_classes(classifier: MotionClassifier, clips: torch.Tensor | np.ndarray)
     return dict(zip(classifier.classes, counts.tolist()))
 
 
+FINE_KEYS = ("source_prob_start", "target_prob_end", "rise_frames", "rise_frames_median", "max_drop", "monotone",
+             "per_pair", "curve", "curve_centres")
+"""The transition scores kept under ``fine`` (the short-window instrument, `compare`'s ``fine_classifier``)."""
+
+
 def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, classifier: MotionClassifier,
-                  gt: dict, config: CompareConfig, segment_length: int) -> dict:
-    """All metrics of one method's sequences."""
+                  gt: dict, config: CompareConfig, segment_length: int,
+                  fine_classifier: MotionClassifier | None = None) -> dict:
+    """All metrics of one method's sequences (with ``fine``: the transition scores of `fine_classifier`)."""
     features = torch.from_numpy(np.stack([r["sequence"] for r in records]))
     if normalizer is not None:
         features = normalizer.unnormalize(features)
@@ -438,7 +449,26 @@ def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, clas
         **seam_metrics(positions.numpy(), seams, gt["jumps"], FPS),
         **{f"pose_{k}": v for k, v in seam_metrics(_pose(positions.numpy()), seams, gt["pose_jumps"], FPS).items()},
         **_control_scores(records),
+        **({"fine": _fine_scores(positions, records, fine_classifier, config)} if fine_classifier else {}),
     }
+
+
+def _fine_scores(positions: torch.Tensor, records: list[dict], classifier: MotionClassifier,
+                 config: CompareConfig) -> dict:
+    """The transition scores of the short-window instrument (`FINE_KEYS`) and its window length."""
+    scores = _transition_scores(positions, records, classifier, config)
+    return {"frames": classifier.config.window, **{k: scores[k] for k in FINE_KEYS}}
+
+
+def _add_gradualness(results: dict) -> None:
+    """Every row's gradualness against the linear row's, with each instrument present (no linear row: none)."""
+    if "linear" not in results:
+        return
+    linear = results["linear"]
+    for scores in results.values():
+        scores.update(gradualness(scores, linear))
+        if "fine" in scores and "fine" in linear:
+            scores["fine"].update(gradualness(scores["fine"], linear["fine"]))
 
 
 def _share_matched_scores(features: tuple[np.ndarray, ...], shares: dict, gt: dict, config: CompareConfig) -> dict:
@@ -516,7 +546,8 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
 
 
 def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,
-            classifier: MotionClassifier, config: CompareConfig | None = None) -> dict:
+            classifier: MotionClassifier, config: CompareConfig | None = None,
+            fine_classifier: MotionClassifier | None = None) -> dict:
     """Run the protocol (module docstring) for every method of ``config.methods``; scored on the main process.
 
     Args:
@@ -526,6 +557,10 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
         gt_windows: held-out data windows of the model's segment length.
         classifier: the motion classifier of the transition metrics (its classes include the pairs').
         config: the settings (default `CompareConfig()`).
+        fine_classifier: a second instrument for the transition curves, trained on shorter windows and slid
+            with them (`load_classifier` with ``frames``); its scores and gradualness go under each row's
+            ``fine``. A 30-frame window averages a whole segment, so a hard switch rises over about as many
+            frames as a ramp (`benchmarks/results/gradualness_instrument.md`).
 
     Returns:
         ``{"ground_truth": {...}, "methods": {method: {...}}, "config": {...}}`` (processes other than the
@@ -551,14 +586,13 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
         for record in records:  # the held segments mix (target, target): report them as target weight 1
             record["weights"][:, config.num_segments - config.hold_target :] = 1.0
         if state.is_main_process:
-            results[method] = _score_method(records, normalizer, classifier, gt, config, length)
+            results[method] = _score_method(records, normalizer, classifier, gt, config, length, fine_classifier)
         timing[method] = time.perf_counter() - start
-    if "linear" in results:
-        for scores in results.values():
-            scores.update(gradualness(scores, results["linear"]))
-    context = _RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length)
+    context = _RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length, fine_classifier)
     extra = _extra_rows(context, classes, results, timing)
+    _add_gradualness({m: s for m, s in results.items() if m != "mdpa-timeline"})
     described = _describe(config, model, pairs, counts, gt)
+    described["fine_instrument_frames"] = None if fine_classifier is None else fine_classifier.config.window
     return {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
 
 
@@ -577,6 +611,7 @@ class _RowContext:
     cover: list[str]
     jobs: list[tuple[int, tuple[str, str]]]
     length: int
+    fine_classifier: MotionClassifier | None = None
 
 
 def _extra_rows(context: _RowContext, classes: Sequence[str], results: dict, timing: dict) -> dict:
@@ -594,8 +629,6 @@ def _extra_rows(context: _RowContext, classes: Sequence[str], results: dict, tim
         start = time.perf_counter()
         scores, described["continuation_row"] = _continuation_row(context)
         if main:
-            if "linear" in results:
-                scores.update(gradualness(scores, results["linear"]))
             results["mdpa-continuation"] = scores
         timing["mdpa-continuation"] = time.perf_counter() - start
     return described
@@ -621,7 +654,8 @@ def _timeline_row(context: _RowContext, waypoints: list[tuple[str, int]]) -> tup
     described = {"waypoints": ",".join(f"{n}:{s}" for n, s in waypoints), "gt": gt_text, "gt_draw": gt["draw"]}
     if not process_state().is_main_process:
         return {}, described
-    scores = _score_method(records, context.normalizer, context.classifier, gt, setup.config, context.length)
+    scores = _score_method(records, context.normalizer, context.classifier, gt, setup.config, context.length,
+                           context.fine_classifier)
     positions = _record_positions(records, context.normalizer)
     recognition = waypoint_recognition(context.classifier, positions, waypoints, context.length, context.length // 2)
     return {**scores, "title": f"{LABELS['mdpa-timeline']} ({names})", "gt": gt_text, "waypoints": recognition,
@@ -684,7 +718,8 @@ def _continuation_row(context: _RowContext) -> tuple[dict, dict]:
                  "gt": _row_ground_truth(context, context.cover)[1]}
     if not process_state().is_main_process:
         return {}, described
-    scores = _score_method(records, context.normalizer, context.classifier, context.gt, config, length)
+    scores = _score_method(records, context.normalizer, context.classifier, context.gt, config, length,
+                           context.fine_classifier)
     positions = _record_positions(records, context.normalizer)
     sequences = torch.from_numpy(np.stack([r["sequence"] for r in records]))
     extra = {
@@ -728,22 +763,28 @@ def _record_positions(records: list[dict], normalizer: MinMaxNormalizer | None) 
 
 
 def load_classifier(directory: str | Path | None, train_windows: WindowSet | None = None,
-                    seed: int = 0) -> MotionClassifier:
+                    seed: int = 0, frames: int | None = None) -> MotionClassifier:
     """The classifier saved in `directory`, else one trained on `train_windows` (saved there when given).
 
     Args:
         directory: a `MotionClassifier.save_pretrained` folder, or None.
         train_windows: the training split, used when `directory` holds no classifier.
         seed: the training seed.
+        frames: train on the windows cut into pieces of this many frames (`cut_windows`; the fine instrument);
+            a loaded classifier must have been trained on such windows.
 
     Returns:
         The classifier, in eval mode.
     """
     if directory is not None and (Path(directory) / "config.json").is_file():
-        return MotionClassifier.from_pretrained(directory).eval()
+        classifier = MotionClassifier.from_pretrained(directory).eval()
+        if frames is not None and classifier.config.window != frames:
+            raise ValueError(f"the classifier in {directory} was trained on {classifier.config.window}-frame "
+                             f"windows, not {frames}: pass its length or another folder")
+        return classifier
     if train_windows is None:
         raise ValueError(f"no classifier in {directory} and no `train_windows` to train one")
-    classifier = train_classifier(train_windows, seed=seed)
+    classifier = train_classifier(train_windows if frames is None else cut_windows(train_windows, frames), seed=seed)
     if directory is not None:
         classifier.save_pretrained(directory)
     return classifier
@@ -785,6 +826,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plots", type=Path, help="write the figures into this folder")
     parser.add_argument("--model", type=Path, help="a trained model folder (default: the shipped default)")
     parser.add_argument("--classifier", type=Path, help="classifier folder: loaded if present, else trained + saved")
+    parser.add_argument("--fine-classifier", type=Path,
+                        help="a second transition instrument on short windows (--fine-frames): loaded if present, "
+                             "else trained on the training split cut to that length + saved; adds the fine columns")
+    parser.add_argument("--fine-frames", type=int, default=FINE_FRAMES,
+                        help=f"window of the fine instrument in frames (default {FINE_FRAMES})")
     parser.add_argument("--guidance-scale", type=float, default=2.0, help="CFG weight of every method (default 2)")
     parser.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
     parser.add_argument("--frame-time", choices=FRAME_TIMES, default="data",
@@ -869,15 +915,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     model, normalizer, classes = load_model(args.model)
     _check_timeline_arg(parser, args, classes)
     gt_windows = embedded_windows("test", window=model.config.seq_len)
+    folders = [args.classifier] + ([args.fine_classifier] if args.fine_classifier else [])
     train_windows = None
-    directory = args.classifier
-    if directory is None or not (directory / "config.json").is_file():
+    if any(folder is None or not (folder / "config.json").is_file() for folder in folders):
         train_windows = embedded_windows("train", window=model.config.seq_len)
-    classifier = load_classifier(directory, train_windows)
-    results = compare(model, normalizer, classes, gt_windows, classifier, config)
+    classifier = load_classifier(args.classifier, train_windows)
+    fine = None
+    if args.fine_classifier:
+        try:
+            fine = load_classifier(args.fine_classifier, train_windows, frames=args.fine_frames)
+        except ValueError as error:
+            parser.error(f"--fine-classifier: {error}")
+    results = compare(model, normalizer, classes, gt_windows, classifier, config, fine)
     if not process_state().is_main_process:
         return 0
     results["config"]["classifier_held_out"] = accuracy(classifier, gt_windows)
+    if fine is not None:
+        results["config"]["fine_classifier_held_out"] = accuracy(fine, cut_windows(gt_windows, args.fine_frames))
     print(format_table(results))
     if args.json is not None:
         print(f"wrote {write_json(results, args.json)}")

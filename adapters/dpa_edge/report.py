@@ -26,6 +26,9 @@ _COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m"
             ("rise_ratio", "rise/lin"), ("max_drop", "drop"), ("seam_percentile", "seam pct"),
             ("seam_ratio", "seam/int"), ("energy_total", "energy"), ("fid_k_matched", "FID_k sm"),
             ("fid_m_matched", "FID_m sm"))
+_FINE_COLUMNS = (("target_prob_end", "P_tgt(T) fine"), ("rise_frames", "rise fine"), ("rise_ratio", "rise/lin fine"),
+                 ("max_drop", "drop fine"), ("gradual", "gradual fine"))
+"""The fine instrument's columns (``fine`` in each row), shown when some row has them."""
 
 
 def _cell(value) -> str:
@@ -39,11 +42,13 @@ def _cell(value) -> str:
 
 def format_table(results: dict) -> str:
     """A markdown table of the comparison, then the sample counts of every FID."""
-    header = ["method", *(name for _, name in _COLUMNS), "gradual"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     rows = {"ground_truth": results["ground_truth"], **results["methods"]}
+    fine = _FINE_COLUMNS if any("fine" in scores for scores in rows.values()) else ()
+    header = ["method", *(name for _, name in _COLUMNS), "gradual", *(name for _, name in fine)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for method, scores in rows.items():
         cells = [_cell(scores.get(key)) for key, _ in _COLUMNS] + [_cell(scores.get("gradual"))]
+        cells += [_cell(scores.get("fine", {}).get(key)) for key, _ in fine]
         lines.append("| " + " | ".join([_title(method, scores), *cells]) + " |")
     lines.append("")
     for method, scores in rows.items():

@@ -21,6 +21,7 @@ from dpa_edge.data.resample import resample, resample_motion
 from dpa_edge.data.retarget import RetargetMap, joint_angles, retarget
 from dpa_edge.data.windows import (
     WindowSet,
+    cut_windows,
     dataset_windows,
     embedded_window_counts,
     embedded_windows,
@@ -39,6 +40,7 @@ __all__ = [
     "RetargetMap",
     "SourceMotion",
     "WindowSet",
+    "cut_windows",
     "dataset_windows",
     "embedded_clips",
     "embedded_metadata",

@@ -38,6 +38,7 @@ __all__ = [
     "SPLITS",
     "WindowSet",
     "clip_windows",
+    "cut_windows",
     "dataset_windows",
     "embedded_window_counts",
     "embedded_windows",
@@ -335,6 +336,24 @@ def dataset_windows(
     parts = dict(zip(SPLITS, sequence_split(clips, train_fraction, seed)))
     classes = sorted({clip.label for clip in clips})
     return _stack_windows(parts[split], window, stride, classes, {})
+
+
+def cut_windows(windows: WindowSet, frames: int) -> WindowSet:
+    """Every window cut into consecutive, non-overlapping pieces of `frames` frames (a shorter rest is dropped).
+
+    Piece j of every window comes after all pieces j - 1 (labels and clip names repeat accordingly).
+    """
+    length = windows.local_rotations.shape[1]
+    _check_positive_int(frames, "frames")
+    if frames > length:
+        raise ValueError(f"`frames` must be at most the windows' {length} frames, got {frames}")
+    starts = range(0, length - frames + 1, frames)
+
+    def cut(x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x[:, s : s + frames] for s in starts])
+
+    return WindowSet(cut(windows.local_rotations), cut(windows.root_positions), windows.labels.repeat(len(starts)),
+                     windows.classes, tuple(windows.clip_names) * len(starts))
 
 
 def mirror_windows(windows: WindowSet) -> WindowSet:
