@@ -7,8 +7,8 @@ linear's (`dpa_edge.protocol.gradualness`). A 30-frame window averages over a wh
 of the training split (``--frames``, default 10; saved in ``--fine-classifier``, the evaluation's
 ``--fine-classifier``), slides it with that window and scores Linear, Sine, the hard
 switch and M-DPA (the evaluation's knobs) with both instruments: the per-pair mean-curve rise (the table's),
-the median per-sequence rise, both against linear's, and the rule. Same sampler, seeds and pairs as
-``dpa_edge.evaluate`` (sequence seeds from ``--seed``); no FIDs.
+the median per-sequence rise, both against linear's, and the rule. It is ``dpa_edge.evaluate.compare`` with
+``fine_classifier`` (sequence seeds from ``--seed``), read for these columns.
 
     OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/gradualness_instrument.py --num-clips 500 \\
         --classifier benchmarks/results/classifier
@@ -28,39 +28,26 @@ import torch
 from dpa_edge import evaluate
 from dpa_edge.classifier import accuracy
 from dpa_edge.data.windows import cut_windows, embedded_windows
-from dpa_edge.protocol import GRADUAL_FRACTION, gradualness, protocol_counts, transition_pairs
+from dpa_edge.protocol import GRADUAL_FRACTION
 
 METHODS = ("linear", "sine", "step", "mdpa")
-KEPT = ("rise_frames", "rise_frames_median", "max_drop", "monotone", "target_prob_end", "transition_rate")
+KEPT = ("rise_frames", "rise_frames_median", "max_drop", "monotone", "target_prob_end")
 
 
-def generate(bundle, config: evaluate.CompareConfig) -> dict[str, list[dict]]:
-    """The protocol's long sequences of every method in `config.methods` (gathered on every process)."""
-    model, normalizer, classes = bundle
-    pairs = transition_pairs(classes)
-    length = model.config.seq_len
-    _, sequences = protocol_counts(config.num_clips, config.num_segments, length, length // 2, length // 2)
-    jobs = [(i, pairs[i % len(pairs)]) for i in range(sequences)]
-    state = evaluate.process_state()
-    model.to(state.device)
-    setup = evaluate._Generation(evaluate._sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
-                                 evaluate.null_condition(model), model.config.nfeats, config, state.device)
-    return {method: evaluate._generate(setup, method, jobs) for method in config.methods}
-
-
-def score(records: dict[str, list[dict]], normalizer, classifier, config: evaluate.CompareConfig) -> dict:
-    """Per method: the transition scores under `classifier` and the rule against linear's (mean curves, medians)."""
-    scores = {}
-    for method, rows in records.items():
-        positions = evaluate._record_positions(rows, normalizer)
-        scores[method] = evaluate._transition_scores(positions, rows, classifier, config)
-    linear = scores["linear"]
+def instrument_rows(results: dict) -> dict:
+    """Per instrument and method: `compare`'s transition scores and the rule on mean curves and on medians."""
+    methods = results["methods"]
+    views = {"table": methods, "fine": {m: s["fine"] for m, s in methods.items()}}
     out = {}
-    for method, s in scores.items():
-        ratio_median = s["rise_frames_median"] / linear["rise_frames_median"]
-        out[method] = {**{k: s[k] for k in KEPT}, **gradualness(s, linear), "rise_ratio_median": ratio_median,
-                       "gradual_median": bool(s["monotone"] and math.isfinite(ratio_median)
-                                              and ratio_median >= GRADUAL_FRACTION)}
+    for name, view in views.items():
+        linear_median = view["linear"]["rise_frames_median"]
+        out[name] = {}
+        for method, s in view.items():
+            ratio = s["rise_frames_median"] / linear_median
+            out[name][method] = {**{k: s[k] for k in KEPT}, "rise_ratio": s["rise_ratio"], "gradual": s["gradual"],
+                                 "rise_ratio_median": ratio,
+                                 "gradual_median": bool(s["monotone"] and math.isfinite(ratio)
+                                                        and ratio >= GRADUAL_FRACTION)}
     return out
 
 
@@ -112,22 +99,23 @@ def main(argv: list[str] | None = None) -> int:
     table = evaluate.load_classifier(args.classifier, train)
     short = evaluate.load_classifier(args.fine_classifier, train, frames=args.frames)
     config = evaluate.CompareConfig(num_clips=args.num_clips, seed=args.seed, methods=METHODS)
-    records = generate(bundle, config)
+    results = evaluate.compare(*bundle, test, table, config, short)
     if not evaluate.process_state().is_main_process:
         return 0
     processes = evaluate.process_state().num_processes  # the results depend on it (evaluate's docstring)
     launcher = "OMP_NUM_THREADS=1 " + (f"torchrun --nproc_per_node {processes}" if processes > 1 else "python")
     held_out = cut_windows(test, args.frames)
     instruments = {f"{table.config.window} frames (the table's)": table, f"{args.frames} frames": short}
+    rows = instrument_rows(results)
     result = {
         "command": launcher + " benchmarks/gradualness_instrument.py "
                    f"--num-clips {args.num_clips} --seed {args.seed} --frames {args.frames} --classifier "
                    f"{args.classifier} --fine-classifier {args.fine_classifier}"
                    + (f" --model {args.model}" if args.model else ""),
         "num_clips": args.num_clips, "seed": args.seed, "num_segments": config.num_segments,
-        "sequences": len(records["linear"]), "frames": args.frames,
+        "sequences": results["config"]["num_sequences"], "frames": args.frames,
         "accuracy": {name: accuracy(c, held_out) for name, c in instruments.items()},
-        "instruments": {name: score(records, bundle[1], c, config) for name, c in instruments.items()},
+        "instruments": dict(zip(instruments, (rows["table"], rows["fine"]))),
     }
     result["seconds"] = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
