@@ -25,6 +25,9 @@ import torch
 from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_coefficients, x0_coefficients
 
 ROOT_ALIGNMENTS = ("cost", "shift")
+STITCHINGS = ("copy", "average")
+"""How the mixed predictions are made to agree on the overlaps: ``"copy"`` (EDGE's and the paper's: segment k's
+tail overwrites segment k+1's head) or ``"average"`` (both take their mean, so neither segment owns the frames)."""
 ENERGY_WEIGHTINGS = ("none", "ddim", "kl")
 DEFAULT_PINS = {0: 0.0, -1: 1.0}
 
@@ -87,6 +90,8 @@ class MixingProblem:
         root_channels: indices on the first feature axis holding root translation.
         root_alignment: ``"cost"`` compares overlap windows relative to their first frame;
             ``"shift"`` also moves segment k+1's root to continue segment k's (see :meth:`stitch`).
+        stitching: ``"copy"`` (default) or ``"average"`` (`STITCHINGS`), how :meth:`stitch` makes the overlaps
+            agree; ``"average"`` needs ``2 o <= L`` (each frame shared by two segments at most).
         pin_weight: ``None`` for hard pins, else the weight of ``sum (w_k - pin_k)^2`` in J.
         prior_weight, w_ref: adds ``prior_weight * sum_k (w_k - w_ref_k)^2``; ``w_ref`` (K,) or
             (B, K), default the linear ramp.
@@ -113,6 +118,7 @@ class MixingProblem:
         prior_weight: float = 0.0,
         w_ref: torch.Tensor | None = None,
         sigma: torch.Tensor | float | None = None,
+        stitching: str = "copy",
     ) -> None:
         self.prediction_type = check_prediction_type(prediction_type)
         _check_states(x_t, uncond, source, target)
@@ -122,6 +128,7 @@ class MixingProblem:
             raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {L}, got {overlap}.")
         if root_alignment not in ROOT_ALIGNMENTS:
             raise ValueError(f"`root_alignment` must be one of {ROOT_ALIGNMENTS}, got {root_alignment!r}.")
+        check_stitching(stitching, overlap, L)
         for name, value in (("lam", lam), ("energy_weight", energy_weight), ("prior_weight", prior_weight)):
             if not (math.isfinite(float(value)) and float(value) >= 0):
                 raise ValueError(f"`{name}` must be a finite number >= 0, got {value}.")
@@ -133,6 +140,7 @@ class MixingProblem:
         self.pin_weight = None if pin_weight is None else float(pin_weight)
         self.pins = normalize_pins(pins, K)
         self.root_alignment = root_alignment
+        self.stitching = stitching
         self.root_channels = _check_root_channels(root_channels, x_t)
         self.level = _noise_level(prediction_type, alpha_bar, sigma, B)
         self.energy_scale = _per_batch(energy_scale, B, "energy_scale")
@@ -261,13 +269,15 @@ class MixingProblem:
     def stitch(self, prediction: torch.Tensor) -> torch.Tensor:
         """Hard-stitch a native prediction: ``P_k+1[:o] <- P_k[L-o:]`` (after the root shift if chosen).
 
+        With ``stitching="average"`` both get ``(P_k[L-o:] + P_k+1[:o]) / 2`` instead.
+
         With ``root_alignment="shift"`` the root channels of segment k+1's x0 are first offset by
         ``x0_k[L-o] - x0_k+1[0]`` (accumulated along the sequence), then converted back to the
         native prediction.
         """
         if self.root_alignment == "shift" and self.root_channels and self.overlap > 0:
             prediction = self._shift_roots(prediction)
-        return stitch_overlaps(prediction, self.overlap)
+        return stitch_overlaps(prediction, self.overlap, self.stitching)
 
     def _shift_roots(self, prediction: torch.Tensor) -> torch.Tensor:
         x0 = _bcast(self._x0_scale, prediction) * prediction + self._x0_offset
@@ -324,16 +334,30 @@ class MixingProblem:
                 f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
 
 
-def stitch_overlaps(x: torch.Tensor, overlap: int) -> torch.Tensor:
-    """Copy each segment's last ``overlap`` frames onto the next segment's first ones, in order.
+def check_stitching(stitching: str, overlap: int, segment_length: int) -> None:
+    """Refuse an unknown stitching, and ``"average"`` where a frame would be shared by more than two segments."""
+    if stitching not in STITCHINGS:
+        raise ValueError(f"`stitching` must be one of {STITCHINGS}, got {stitching!r}.")
+    if stitching == "average" and 2 * int(overlap) > int(segment_length):
+        raise ValueError(f"`stitching='average'` needs overlap <= segment length / 2 ({segment_length // 2}), "
+                         f"got {overlap}; use 'copy' for longer overlaps.")
 
-    ``x`` is (B, K, L, *F); the copies run k = 0..K-2 so that overlaps longer than L/2 chain correctly.
+
+def stitch_overlaps(x: torch.Tensor, overlap: int, stitching: str = "copy") -> torch.Tensor:
+    """Make consecutive segments agree on their ``overlap`` frames (`STITCHINGS`).
+
+    ``x`` is (B, K, L, *F). ``"copy"``: each segment's last frames overwrite the next segment's first ones, in
+    order k = 0..K-2, so that overlaps longer than L/2 chain correctly. ``"average"``: both take their mean
+    (overlap <= L/2).
     """
     if overlap == 0:
         return x
-    x = x.clone()
     L = x.shape[2]
+    check_stitching(stitching, overlap, L)
+    x = x.clone()
     for k in range(x.shape[1] - 1):
+        if stitching == "average":
+            x[:, k, L - overlap :] = 0.5 * (x[:, k, L - overlap :] + x[:, k + 1, :overlap])
         x[:, k + 1, :overlap] = x[:, k, L - overlap :]
     return x
 

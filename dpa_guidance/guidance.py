@@ -66,6 +66,7 @@ from .energy import (
     ENERGY_WEIGHTINGS,
     ROOT_ALIGNMENTS,
     MixingProblem,
+    check_stitching,
     normalize_pins,
     step_energy_scale,
     stitch_overlaps,
@@ -199,13 +200,14 @@ class TransitionGuidance(BaseGuidance):
     _input_predictions = ["pred_cond_source", "pred_cond_target", "pred_uncond"]
 
     def __init__(self, guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                 mixing="cfg"):
+                 mixing="cfg", stitching="copy"):
         with _quiet_experimental_warning():
             super().__init__(start=start, stop=stop, enabled=enabled)
         check_guidance_scale(guidance_scale)
         _check_nonnegative(lam=lam, energy_weight=energy_weight)
         _check_choice("energy_weighting", energy_weighting, ENERGY_WEIGHTINGS)
         _check_choice("root_alignment", root_alignment, ROOT_ALIGNMENTS)
+        check_stitching(stitching, 0, 1)
         check_mixing(mixing)
         # Run-time state of a user-driven loop (not config): see set_scheduler / set_layout / set_state.
         self._scheduler = None
@@ -238,7 +240,7 @@ class TransitionGuidance(BaseGuidance):
             guidance_scale=guidance_scale, overlap=overlap, lam=self.config.lam,
             energy_weight=self.config.energy_weight, energy_scale=energy_scale,
             pins=pins, root_channels=root_channels, root_alignment=self.config.root_alignment,
-            **self._problem_options(pins, x_t.shape[1], positions),
+            stitching=self.config.stitching, **self._problem_options(pins, x_t.shape[1], positions),
         )
 
     def _problem_options(self, pins, num_segments, positions) -> dict:
@@ -276,7 +278,7 @@ class TransitionGuidance(BaseGuidance):
         )
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
                                              generator=generator, positions=positions)
-        prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:]
+        prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:] (or both their mean)
         energy, overlap_cost, objective = problem.evaluate(w)
         # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
         record = StepRecord(w, energy.clamp_min(0), overlap_cost.clamp_min(0), objective, c_t, s, timestep,
@@ -457,6 +459,9 @@ class ControlEnergyGuidance(TransitionGuidance):
         enabled: diffusers' switch; a disabled guider keeps the initial weights.
         mixing: the update rule, ``"cfg"`` (default: the scheduler steps with P) or ``"cfg++"`` (x0 from P,
             re-noising with the unconditional eps; DDIM and DDPM only; see :mod:`dpa_guidance.cfgpp`).
+        stitching: how the mixed predictions agree on the overlaps: ``"copy"`` (default, EDGE's: segment k's
+            tail overwrites k+1's head) or ``"average"`` (both take their mean; overlap <= L/2). The states
+            and the noise are shared either way.
     """
 
     @register_to_config
@@ -481,9 +486,10 @@ class ControlEnergyGuidance(TransitionGuidance):
         stop: float = 1.0,
         enabled: bool = True,
         mixing: str = "cfg",
+        stitching: str = "copy",
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                         mixing)
+                         mixing, stitching)
         _check_choice("solver", solver, SOLVERS)
         _check_choice("init", init, INITS)
         get_schedule(reference_schedule)
@@ -559,8 +565,8 @@ class ScheduleGuidance(TransitionGuidance):
     Args:
         schedule: a name (``"linear"``, ``"sigmoid"``, ``"sine"``, ``"cosine"``) or a callable
             ``f(u: Tensor[K]) -> Tensor[K]`` (accepted at run time; such a guider cannot be saved).
-        guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing:
-            as in :class:`ControlEnergyGuidance` (they only affect what is recorded, and the mix).
+        guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing,
+            stitching: as in :class:`ControlEnergyGuidance` (they only affect what is recorded, and the mix).
     """
 
     @register_to_config
@@ -576,9 +582,10 @@ class ScheduleGuidance(TransitionGuidance):
         stop: float = 1.0,
         enabled: bool = True,
         mixing: str = "cfg",
+        stitching: str = "copy",
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                         mixing)
+                         mixing, stitching)
         if isinstance(schedule, str) and schedule.startswith(CUSTOM_SCHEDULE_PREFIX):
             raise ValueError("a custom schedule cannot be restored from a config: pass the callable itself.")
         self._schedule: Callable = get_schedule(schedule)

@@ -205,7 +205,7 @@ def test_held_target_runs_every_method_over_the_first_segments():
         assert sum(v["count"] for v in scores["matched_draw"].values()) == 8
     assert "FID_m sm" in evaluate.format_table(results)
     for bad, match in (({"hold_target": 3}, "1 .. K - 2 = 2"), ({"hold_target": 2, "continuation": True}, "cannot"),
-                       ({"methods": ("cosine",)}, "subset")):
+                       ({"methods": ("cosine",)}, "subset"), ({"stitching": "blend"}, "`stitching` must be one of")):
         with pytest.raises(ValueError, match=match):
             evaluate.CompareConfig(num_segments=4, **bad)
 
@@ -216,8 +216,11 @@ def test_parser_builds_the_config():
     config = evaluate._config_from_args(args)
     assert config.num_clips == 12 and config.num_segments == 4 and config.targets == ("dance",)
     assert config.mdpa["trust_region"] is None and config.methods == ("sine", "mdpa")
-    config = evaluate._config_from_args(evaluate.build_parser().parse_args(["--hold-target", "2", "--methods", "step"]))
-    assert config.hold_target == 2 and config.methods == ("step",)
+    config = evaluate._config_from_args(evaluate.build_parser().parse_args(["--hold-target", "2", "--methods", "step",
+                                                                            "--stitching", "average"]))
+    assert config.hold_target == 2 and config.methods == ("step",) and config.stitching == "average"
+    assert evaluate.make_guidance("sine", stitching="average").config.stitching == "average"
+    assert evaluate.make_guidance("mdpa-adam", stitching="average").config.stitching == "average"
 
 
 def test_gradualness_compares_rise_lengths_on_common_pairs():

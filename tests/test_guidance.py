@@ -18,7 +18,7 @@ from dpa_guidance.schedules import get_schedule, guidance_scale_at
 
 def test_config_round_trip(tmp_path):
     g = ControlEnergyGuidance(lam=3.0, solver="adam", trust_region=None, energy_weighting="kl", warm_start=True,
-                              guidance_scale="edge_ramp", bounds=(0.0, 0.9))
+                              guidance_scale="edge_ramp", bounds=(0.0, 0.9), stitching="average")
     g.save_pretrained(tmp_path / "g")
     loaded = ControlEnergyGuidance.from_pretrained(tmp_path / "g")
     public = lambda c: {k: list(v) if isinstance(v, tuple) else v for k, v in c.items() if not k.startswith("_")}  # noqa: E731

@@ -79,6 +79,35 @@ def test_overlaps_are_bit_identical_and_seeded(guidance):
     assert torch.isfinite(a.objective).all()
 
 
+def test_average_stitching_gives_both_segments_the_mean_of_their_mixes():
+    from dpa_guidance.energy import stitch_overlaps
+
+    x = torch.randn(2, 3, L, D, generator=torch.Generator().manual_seed(0))
+    averaged = stitch_overlaps(x, OV, "average")
+    for k in range(2):
+        mean = 0.5 * (x[:, k, L - OV:] + x[:, k + 1, :OV])
+        assert torch.equal(averaged[:, k, L - OV:], mean) and torch.equal(averaged[:, k + 1, :OV], mean)
+        assert torch.equal(averaged[:, k, OV : L - OV], x[:, k, OV : L - OV])  # own frames untouched
+    copied = stitch_overlaps(x, OV)
+    assert torch.equal(copied[:, 1, :OV], x[:, 0, L - OV:]) and torch.equal(copied[:, 0], x[:, 0])
+    with pytest.raises(ValueError, match=r"overlap <= segment length / 2 \(6\), got 7"):
+        stitch_overlaps(x, 7, "average")
+    with pytest.raises(ValueError, match="`stitching` must be one of"):
+        ScheduleGuidance("linear", stitching="blend")
+    sched = scheduler()
+    model = gaussian_model(sched, L, D)
+    sampler = LongRangeSampler(model, sched, segment_length=L, overlap=OV)
+    for guidance in (ScheduleGuidance("linear", stitching="average"), ControlEnergyGuidance(stitching="average")):
+        a = run(sampler, guidance, eta=1.0)
+        b = run(sampler, guidance.new(stitching="copy"), eta=1.0)
+        for k in range(3):
+            assert torch.equal(a.segments[:, k + 1, :OV], a.segments[:, k, L - OV:])
+        assert not torch.allclose(a.segments, b.segments)  # the option reaches the mix
+    long = LongRangeSampler(model, sched, segment_length=L, overlap=7)
+    with pytest.raises(ValueError, match="overlap <= segment length / 2"):
+        run(long, ScheduleGuidance("linear", stitching="average"))
+
+
 def test_transition_moves_from_source_to_target_class():
     sched = scheduler()
     model = gaussian_model(sched, L, D)

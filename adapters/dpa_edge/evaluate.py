@@ -119,6 +119,7 @@ from dpa_guidance import (
     edge_scheduler,
     slice_windows,
 )
+from dpa_guidance.energy import STITCHINGS, check_stitching
 
 __all__ = [
     "EXTRA_ROWS",
@@ -188,6 +189,8 @@ class CompareConfig:
         continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
         share_matched: also score every row against a GT draw with the class mix the classifier reads in its
             windows (``fid_k_matched``, ``fid_m_matched``; `share_matched_draw`).
+        stitching: how every method's mixed predictions agree on the overlaps: ``"copy"`` (EDGE's, the
+            paper's: segment k's tail overwrites k+1's head) or ``"average"`` (both take their mean).
     """
 
     num_clips: int = 1000
@@ -212,11 +215,13 @@ class CompareConfig:
     continuation: bool = False
     hold_target: int = 1
     share_matched: bool = False
+    stitching: str = "copy"
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
             if int(getattr(self, name)) < (2 if name in ("num_clips", "num_segments") else 1):
                 raise ValueError(f"`{name}` is too small, got {getattr(self, name)}")
+        check_stitching(self.stitching, 0, 1)
         if self.frame_time not in FRAME_TIMES:
             raise ValueError(f"`frame_time` must be one of {FRAME_TIMES}, got {self.frame_time!r}")
         if self.feature_set not in metrics.FEATURE_SETS:
@@ -246,8 +251,8 @@ NOISE_SEED_OFFSET = 10_000_019
 """Per-call step-noise generators are seeded ``seed + NOISE_SEED_OFFSET + first sequence id``."""
 
 
-def make_guidance(method: str, guidance_scale: float = 2.0,
-                  mdpa: dict | None = None) -> ControlEnergyGuidance | ScheduleGuidance:
+def make_guidance(method: str, guidance_scale: float = 2.0, mdpa: dict | None = None,
+                  stitching: str = "copy") -> ControlEnergyGuidance | ScheduleGuidance:
     """The guider of a method of `METHODS`, all with the same guidance scale.
 
     Args:
@@ -256,6 +261,7 @@ def make_guidance(method: str, guidance_scale: float = 2.0,
         guidance_scale: the CFG weight.
         mdpa: M-DPA's knobs (default `DEFAULT_MDPA`); heuristics take its lam and energy_weighting so that
             their recorded objective is the same J.
+        stitching: ``"copy"`` or ``"average"``, the same for every method (`dpa_guidance.energy.STITCHINGS`).
 
     Returns:
         The guider.
@@ -265,11 +271,12 @@ def make_guidance(method: str, guidance_scale: float = 2.0,
         raise ValueError(f"unknown method {method!r}; choose one of {METHODS + DIAGNOSTIC_METHODS}")
     if method in ("linear", "sigmoid", "sine", "step"):
         return ScheduleGuidance(method, guidance_scale=guidance_scale, lam=mdpa.get("lam", 1.0),
-                                energy_weighting=mdpa.get("energy_weighting", DEFAULT_MDPA["energy_weighting"]))
+                                energy_weighting=mdpa.get("energy_weighting", DEFAULT_MDPA["energy_weighting"]),
+                                stitching=stitching)
     if method == "mdpa-adam":
         mdpa.pop("trust_region", None)
-        return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="adam", **mdpa)
-    return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="exact", **mdpa)
+        return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="adam", stitching=stitching, **mdpa)
+    return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="exact", stitching=stitching, **mdpa)
 
 
 @dataclass(frozen=True)
@@ -333,7 +340,7 @@ def _generate_chunk(setup: _Generation, guidance, pair: tuple[str, str], ids: li
 def _generate(setup: _Generation, method: str, jobs: list[tuple[int, tuple[str, str]]],
               conditions: Conditions | None = None) -> list[dict]:
     """Every sequence of `jobs` ((id, pair) pairs) under `method`, sharded over processes, sorted by id."""
-    guidance = make_guidance(method, setup.config.guidance_scale, setup.config.mdpa)
+    guidance = make_guidance(method, setup.config.guidance_scale, setup.config.mdpa, setup.config.stitching)
     state = process_state()
     local: list[dict] = []
     with state.split_between_processes(jobs) as mine, torch.no_grad():
@@ -535,7 +542,8 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
         "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
         "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
         "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
-        "sampler": "EDGE DDIM (cosine, clip x0, trailing), hard stitching, linear cross-fade; same for all methods",
+        "sampler": f"EDGE DDIM (cosine, clip x0, trailing), hard stitching ({config.stitching} of the overlapping "
+                   "predictions), linear cross-fade; same for all methods",
         "frame_time_seconds": 1 / _feature_fps(config), "fps": FPS, "kinetic_acceleration": "reference",
         "diversity": "all pairs" if config.diversity_pairs is None else f"{config.diversity_pairs} sampled pairs",
         "features": "FK joint positions, root-relative (frame 0), Y-up", "gt_split": "held out (test)",
@@ -853,6 +861,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "spaced: 0, K//2, K-1 for three), or with segments: everyday:0,martial:2,climb:4")
     parser.add_argument("--continuation", action="store_true",
                         help="add an M-DPA row continuing real held-out clips of the source class (first segment)")
+    parser.add_argument("--stitching", choices=STITCHINGS, default="copy",
+                        help="overlapping predictions: copy segment k's tail into k+1's head (default, EDGE's) or "
+                             "average both; the same for every method")
     parser.add_argument("--share-matched", action="store_true",
                         help="also give every row's FIDs against GT windows with the class mix of its own windows")
     return parser
@@ -896,7 +907,7 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          timeline=args.timeline[0] if args.timeline else None,
                          timeline_segments=args.timeline[1] if args.timeline else None,
                          continuation=args.continuation, hold_target=args.hold_target,
-                         share_matched=args.share_matched)
+                         share_matched=args.share_matched, stitching=args.stitching)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
