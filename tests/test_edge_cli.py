@@ -55,6 +55,18 @@ def test_transition_writes_the_file(capsys, model_dir, tmp_path):
     assert [p.name for p in out.parent.iterdir()] == ["t.npz"]  # no temporary left
 
 
+def test_transition_stitching_option_reaches_the_sampler(capsys, model_dir, tmp_path):
+    outputs = {}
+    for mode in ("copy", "average"):
+        out = tmp_path / f"{mode}.npz"
+        code, _, err = run(capsys, *transition_args(model_dir, out, **{"--segments": 3, "--stitching": mode}))
+        assert code == 0, err
+        outputs[mode] = np.load(out)["features"]
+    assert not np.allclose(outputs["copy"], outputs["average"])
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "x.npz", **{"--stitching": "blend"}))
+    assert code == 2 and "invalid choice: 'blend'" in err
+
+
 def test_mp4_without_ffmpeg_falls_back_to_gif_and_says_so(capsys, model_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "mp4_available", lambda: False)
     code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.mp4"))

@@ -38,6 +38,7 @@ from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrai
 from dpa_edge.representation import num_joints_from_features, sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 from dpa_guidance import SampleResult
+from dpa_guidance.energy import STITCHINGS
 from dpa_guidance.guidance import TransitionGuidance
 from dpa_guidance.timeline import check_timeline_indices
 
@@ -115,20 +116,21 @@ def check_method(method: str) -> str:
     return method
 
 
-def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None
-                  ) -> TransitionGuidance:  # fmt: skip
+def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None,
+                  stitching: str = "copy") -> TransitionGuidance:
     """The guidance of a method name, with the evaluation's settings (`dpa_edge.evaluate.DEFAULT_MDPA`).
 
     Args:
         method: one of `METHODS`.
         guidance_scale: CFG weight (or ``"edge_ramp"``).
         lam: weight of the overlap cost; ``None`` keeps the evaluation's.
+        stitching: ``"copy"`` (EDGE's) or ``"average"`` (the overlapping predictions take their mean).
     """
     from dpa_edge.evaluate import DEFAULT_MDPA
     from dpa_edge.evaluate import make_guidance as evaluation_guidance
 
     knobs = dict(DEFAULT_MDPA) if lam is None else {**DEFAULT_MDPA, "lam": lam}
-    return evaluation_guidance(check_method(method), guidance_scale, knobs)
+    return evaluation_guidance(check_method(method), guidance_scale, knobs, stitching)
 
 
 @dataclass(frozen=True)
@@ -246,6 +248,7 @@ def generate_transition(
     progress: bool = True,
     timeline: Sequence[tuple[str, int]] | None = None,
     continue_from: Clip | str | Path | None = None,
+    stitching: str = "copy",
 ) -> Transition:
     """Sample one transition with EDGE's sampler and the given mixing method.
 
@@ -265,6 +268,7 @@ def generate_transition(
             0 = s_0 < s_1 < ... (`dpa_guidance.timeline`); the motion passes through every class in turn.
         continue_from: a clip (or its file, `dpa_edge.continuation.read_clip`) to continue: its last frames
             (up to one segment) are known frames, and the motion starts with them on the clip's root path.
+        stitching: ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head) or ``"average"``.
     """
     num_segments = resolve_segments(source, target, timeline, num_segments)
     _check_counts(num_segments, num_inference_steps)
@@ -274,7 +278,7 @@ def generate_transition(
     else:
         conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index) for name, index in timeline]}
         source, target = timeline[0][0], timeline[-1][0]
-    guidance = make_guidance(method, guidance_scale, lam)
+    guidance = make_guidance(method, guidance_scale, lam, stitching)
     model = motion_model.model
     preset = edge_sampling_preset(model, root_channels=sampler_root_channels(motion_model.normalizer))
     sampler = preset.sampler
@@ -361,6 +365,7 @@ def _cmd_transition(args: argparse.Namespace) -> int:
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
         args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
+        stitching=args.stitching,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
@@ -513,6 +518,9 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
                             help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
     transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
+    transition.add_argument("--stitching", choices=STITCHINGS, default="copy",
+                            help="overlapping predictions: copy segment k's tail into k+1's head (default, EDGE's) "
+                                 "or average both (benchmarks/results/compare_average_stitching.md)")
     transition.add_argument("--model", type=Path, help=model_help)
     transition.add_argument("--quiet", action="store_true", help="no progress bars or messages")
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
