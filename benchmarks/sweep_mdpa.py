@@ -23,6 +23,7 @@ import torch
 
 from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
+from dpa_guidance.energy import STITCHINGS
 
 SWEEP_SEED = 1_000_000
 BASELINES = ("linear", "sigmoid", "sine")
@@ -56,8 +57,10 @@ def validation_inputs(model: Path | None, classifier: Path | None, threads: int)
     return bundle, windows, evaluate.load_classifier(classifier, windows)
 
 
-def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict) -> dict:
-    config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa)
+def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict,
+         stitching: str = "copy") -> dict:
+    config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa,
+                                    stitching=stitching)
     results = evaluate.compare(*bundle, windows, classifier, config)
     return {m: {k: s[k] for k in KEPT} for m, s in results["methods"].items()}
 
@@ -68,11 +71,12 @@ def _relative_fid(scores: dict, baselines: dict) -> float:
     return 0.5 * (scores["fid_k"] / best["fid_k"] + scores["fid_m"] / best["fid_m"])
 
 
-def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict | None:
+def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitching: str = "copy") -> dict | None:
     """Every setting of `names` against the baselines; None on processes other than the main one."""
     start = time.perf_counter()
-    baselines = _run(bundle, windows, classifier, num_clips, BASELINES, BASE)
-    runs = {name: _run(bundle, windows, classifier, num_clips, ("mdpa",), SETTINGS[name]) for name in names}
+    baselines = _run(bundle, windows, classifier, num_clips, BASELINES, BASE, stitching)
+    runs = {name: _run(bundle, windows, classifier, num_clips, ("mdpa",), SETTINGS[name], stitching)
+            for name in names}
     if not evaluate.process_state().is_main_process:
         return None
     linear = baselines["linear"]
@@ -89,6 +93,7 @@ def sweep(bundle, windows, classifier, num_clips: int, names: list[str]) -> dict
     chosen = min(admissible, key=lambda n: admissible[n]["relative_fid"]) if admissible else None
     config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
               "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start,
+              "stitching": stitching,
               "rule": "admissible = monotone mean curve (drop <= 0.1) and rise >= 0.5 x linear's over the pairs "
                       "where both rise (evaluate.gradualness); "
                       "chosen = lowest mean of FID_k and FID_m, each over the best heuristic's"}
@@ -106,7 +111,8 @@ def write_markdown(result: dict, path: Path) -> Path:
     config = result["config"]
     lines = ["# M-DPA validation sweep (training split)", "",
              f"{config['num_clips']} clips per setting, K = {config['num_segments']}, seeds from {config['seed']}, "
-             f"GT = training split, guidance scale {config['guidance_scale']} for all; "
+             f"GT = training split, guidance scale {config['guidance_scale']} for all, "
+             f"stitching {config.get('stitching', 'copy')}; "
              f"{config['seconds']:.0f} s. Rule: {config['rule']}.", "",
              "| setting | FID_k | FID_m | Div_k | Div_m | P_tgt(T) | rise | rise/lin | drop | seam pct | admissible "
              "| rel. FID |",
@@ -127,15 +133,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
     parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
+    parser.add_argument("--stitching", choices=STITCHINGS, default="copy",
+                        help="of every row (writes sweep_mdpa_average.* for 'average')")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    result = sweep(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips, args.settings)
+    result = sweep(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips, args.settings,
+                   args.stitching)
     if result is None:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
-    evaluate.write_json(result, args.out / "sweep_mdpa.json")
-    print(write_markdown(result, args.out / "sweep_mdpa.md").read_text())
+    stem = "sweep_mdpa" + ("" if args.stitching == "copy" else f"_{args.stitching}")
+    evaluate.write_json(result, args.out / f"{stem}.json")
+    print(write_markdown(result, args.out / f"{stem}.md").read_text())
     return 0
 
 
