@@ -30,6 +30,8 @@ scores every row against data windows with the class mix the classifier reads in
 transition instrument (``fine_classifier``, ``--fine-classifier DIR``): a classifier trained on 10-frame pieces of
 the training windows, slid with that window, scores every row's transition again (``fine`` in each row, its own
 gradualness against linear's); the 30-frame instrument averages a whole segment, so a hard switch passes its rule.
+``stitching="average"`` (``--stitching average``) averages the overlapping predictions of every method instead of
+copying segment k's tail into k+1's head (`benchmarks/results/compare_average_stitching.md`).
 
 Generation shards the sequences over `accelerate` processes (``accelerate launch -m dpa_edge.evaluate`` on
 GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs); each process runs a slice of the
