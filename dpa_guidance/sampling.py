@@ -9,8 +9,9 @@ The denoiser contract, used everywhere in this package::
 
 Per step (DESIGN.md section 2): one model call on a batch holding every segment's unconditional,
 source and target inputs; the guidance picks the weights; the mixed prediction is stitched
-(``P_k+1[:o] <- P_k[L-o:]``); every segment steps with the same stitched noise; the state overlaps are
-copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
+(``P_k+1[:o] <- P_k[L-o:]``, or both their mean with the guider's ``stitching="average"``); every segment
+steps with the same stitched noise; the state overlaps are copied again (``x_k+1[:o] <- x_k[L-o:]``) after
+every step, the last included.
 
 The segments travel from ``source`` to ``target``, or along a ``timeline`` of waypoints through more
 than two domains (:mod:`dpa_guidance.timeline`). The guidance's ``mixing`` picks the update: ``"cfg"``
