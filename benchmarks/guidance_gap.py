@@ -21,29 +21,37 @@ from dpa_guidance import edge_scheduler
 
 
 @torch.no_grad()
-def guidance_gaps(model_dir: str, batch: int, seed: int, steps: int = 50) -> dict:
-    """Mean ``(x0_c - x0_null)^2`` per class at every step of unconditional paths, and each over the first class."""
-    pretrained = load_pretrained(model_dir)
-    model, classes = pretrained.model, pretrained.classes
-    model_fn = make_model_fn(model)
-    scheduler = edge_scheduler()
+def class_predictions_on_unconditional_paths(model, num_classes: int, batch: int, seed: int, steps: int = 50):
+    """Yield ``(t, out)`` at every step of `batch` unconditional DDIM paths (EDGE's sampler, eta 1).
+
+    ``out`` is (C + 1, batch, L, F): the null condition's x0 prediction, then every class's, on the same state.
+    """
+    model_fn, scheduler = make_model_fn(model), edge_scheduler()
     scheduler.set_timesteps(steps)
     generator = torch.Generator().manual_seed(seed)
     shape = (batch, model.config.seq_len, model.config.nfeats)
     x = torch.randn(shape, generator=generator)
-    ids = torch.arange(len(classes)).repeat_interleave(batch)
-    gaps = {name: [] for name in classes}
+    cond = torch.cat((torch.full((batch,), NULL_CLASS), torch.arange(num_classes).repeat_interleave(batch)))
     for t in scheduler.timesteps:
-        tt = t.expand(batch * (len(classes) + 1))
-        cond = torch.cat((torch.full((batch,), NULL_CLASS), ids))
-        out = model_fn(x.repeat(len(classes) + 1, 1, 1), tt, cond).unflatten(0, (len(classes) + 1, batch))
-        for c, name in enumerate(classes):
-            gaps[name].append(float((out[c + 1] - out[0]).square().mean()))
+        out = model_fn(x.repeat(num_classes + 1, 1, 1), t.expand(len(cond)), cond).unflatten(0, (-1, batch))
+        yield t, out
         noise = torch.randn(shape, generator=generator)
         x = scheduler.step(out[0], t, x, eta=1.0, use_clipped_model_output=True, variance_noise=noise).prev_sample
+
+
+def guidance_gaps(model_dir: str, batch: int, seed: int, steps: int = 50) -> dict:
+    """Mean ``(x0_c - x0_null)^2`` per class at every step of unconditional paths, and each over the first class."""
+    pretrained = load_pretrained(model_dir)
+    model, classes = pretrained.model, pretrained.classes
+    gaps = {name: [] for name in classes}
+    timesteps = []
+    for t, out in class_predictions_on_unconditional_paths(model, len(classes), batch, seed, steps):
+        timesteps.append(int(t))
+        for c, name in enumerate(classes):
+            gaps[name].append(float((out[c + 1] - out[0]).square().mean()))
     source = classes[0]
     ratio = {name: [g / s for g, s in zip(gaps[name], gaps[source])] for name in classes}
-    return {"model": model_dir, "classes": list(classes), "timesteps": scheduler.timesteps.tolist(), "gaps": gaps,
+    return {"model": model_dir, "classes": list(classes), "timesteps": timesteps, "gaps": gaps,
             "ratio_to_source": ratio, "batch": batch, "seed": seed}
 
 

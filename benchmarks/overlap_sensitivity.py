@@ -16,10 +16,10 @@ from __future__ import annotations
 import argparse
 
 import torch
+from guidance_gap import class_predictions_on_unconditional_paths
 
 from dpa_edge import evaluate
-from dpa_edge.sampling import NULL_CLASS, make_model_fn
-from dpa_guidance import ControlEnergyGuidance, edge_scheduler
+from dpa_guidance import ControlEnergyGuidance
 
 PICKS = (5, 20, 40, 49)
 
@@ -44,27 +44,17 @@ class RecordingGuidance(ControlEnergyGuidance):
         return w, info
 
 
-@torch.no_grad()
 def window_halves_ratio(model, num_classes: int, source: int, batch: int, seed: int,
                         steps: int = 50) -> list[list[float]]:
     """Per step and class: |change of the first o frames| / |change of the last o| from the source class to it.
 
     One window, no stitching, on the states of unconditional DDIM paths (EDGE's sampler).
     """
-    model_fn, scheduler = make_model_fn(model), edge_scheduler()
-    scheduler.set_timesteps(steps)
-    generator = torch.Generator().manual_seed(seed)
-    length = model.config.seq_len
-    o = length // 2
-    x = torch.randn(batch, length, model.config.nfeats, generator=generator)
-    cond = torch.cat((torch.full((batch,), NULL_CLASS), torch.arange(num_classes).repeat_interleave(batch)))
+    o = model.config.seq_len // 2
     ratios = []
-    for t in scheduler.timesteps:
-        out = model_fn(x.repeat(num_classes + 1, 1, 1), t.expand(len(cond)), cond).unflatten(0, (-1, batch))
+    for _, out in class_predictions_on_unconditional_paths(model, num_classes, batch, seed, steps):
         change = out[1:] - out[1 + source]  # each class against the source (the source's own row is 0 / 0)
         ratios.append((change[:, :, :o].flatten(1).norm(dim=1) / change[:, :, -o:].flatten(1).norm(dim=1)).tolist())
-        noise = torch.randn(x.shape, generator=generator)
-        x = scheduler.step(out[0], t, x, eta=1.0, use_clipped_model_output=True, variance_noise=noise).prev_sample
     return ratios
 
 

@@ -334,10 +334,12 @@ class MixingProblem:
                 f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
 
 
-def check_stitching(stitching: str, overlap: int, segment_length: int) -> None:
-    """Refuse an unknown stitching, and ``"average"`` where a frame would be shared by more than two segments."""
+def check_stitching(stitching: str, overlap: int | None = None, segment_length: int | None = None) -> None:
+    """Refuse an unknown stitching and, given the layout, ``"average"`` for frames shared by 3+ segments."""
     if stitching not in STITCHINGS:
         raise ValueError(f"`stitching` must be one of {STITCHINGS}, got {stitching!r}.")
+    if overlap is None or segment_length is None:
+        return
     if stitching == "average" and 2 * int(overlap) > int(segment_length):
         raise ValueError(f"`stitching='average'` needs overlap <= segment length / 2 ({segment_length // 2}), "
                          f"got {overlap}; use 'copy' for longer overlaps.")

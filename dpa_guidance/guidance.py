@@ -207,7 +207,7 @@ class TransitionGuidance(BaseGuidance):
         _check_nonnegative(lam=lam, energy_weight=energy_weight)
         _check_choice("energy_weighting", energy_weighting, ENERGY_WEIGHTINGS)
         _check_choice("root_alignment", root_alignment, ROOT_ALIGNMENTS)
-        check_stitching(stitching, 0, 1)
+        check_stitching(stitching)
         check_mixing(mixing)
         # Run-time state of a user-driven loop (not config): see set_scheduler / set_layout / set_state.
         self._scheduler = None

@@ -223,7 +223,7 @@ class CompareConfig:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
             if int(getattr(self, name)) < (2 if name in ("num_clips", "num_segments") else 1):
                 raise ValueError(f"`{name}` is too small, got {getattr(self, name)}")
-        check_stitching(self.stitching, 0, 1)
+        check_stitching(self.stitching)
         if self.frame_time not in FRAME_TIMES:
             raise ValueError(f"`frame_time` must be one of {FRAME_TIMES}, got {self.frame_time!r}")
         if self.feature_set not in metrics.FEATURE_SETS:
@@ -536,7 +536,8 @@ def _check_inputs(model: DanceDecoder, classes: Sequence[str], windows: WindowSe
                          f"{model.config.seq_len}")
 
 
-def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict) -> dict:
+def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict,
+              fine_classifier: MotionClassifier | None = None) -> dict:
     """The JSON's ``config``: every protocol setting, stated."""
     length = model.config.seq_len
     return {
@@ -552,6 +553,7 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
         "gt_draw": gt["draw"], "gt_with_replacement": any(v["with_replacement"] for v in gt["draw"].values()),
         "gradual_fraction": GRADUAL_FRACTION, "rise_levels": list(RISE_LEVELS), "min_rise": MIN_RISE,
         "num_processes": process_state().num_processes,
+        "fine_instrument_frames": None if fine_classifier is None else fine_classifier.config.window,
     }
 
 
@@ -601,8 +603,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     context = _RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length, fine_classifier)
     extra = _extra_rows(context, classes, results, timing)
     _add_gradualness({m: s for m, s in results.items() if m != "mdpa-timeline"})
-    described = _describe(config, model, pairs, counts, gt)
-    described["fine_instrument_frames"] = None if fine_classifier is None else fine_classifier.config.window
+    described = _describe(config, model, pairs, counts, gt, fine_classifier)
     return {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
 
 
