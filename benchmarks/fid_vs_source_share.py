@@ -7,17 +7,20 @@ target, symmetric with the source). Same protocol as `sweep_mdpa.py`: training-s
 `SWEEP_SEED`, guidance scale 2 for every method. Per row: FID_k, FID_m, the fraction of generated windows the
 classifier calls the source class, the target probability of the last window, the rise against linear's and
 the final-step weights, and both FIDs against training windows with the row's own class mix (share-matched: the
-mix taken out, how data-like the windows are left); then the rank correlation of each FID with the source share.
+mix taken out, how data-like the windows are left); then the rank correlation of each FID with the source share
+and with the control energy (the paper's premise: lower energy, closer to the data).
 
     OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/fid_vs_source_share.py --num-clips 600 \\
         --classifier benchmarks/results/classifier
 
-writes ``benchmarks/results/fid_vs_source_share.{json,md}``.
+writes ``benchmarks/results/fid_vs_source_share.{json,md}``; ``--from-json FILE`` rewrites the markdown (and the
+correlations) from a written JSON without generating again.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -27,6 +30,7 @@ from sweep_mdpa import SWEEP_SEED, validation_inputs
 from dpa_edge import evaluate
 
 SCHEDULES = ("linear", "sigmoid", "sine", "step", "mdpa")
+FIDS = ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")
 OVERLAP_ONLY = {**evaluate.DEFAULT_MDPA, "energy_weight": 0.0}
 RUNS = {  # name -> (hold_target, methods, M-DPA knobs)
     "paper pins": (1, SCHEDULES, evaluate.DEFAULT_MDPA),
@@ -59,12 +63,17 @@ def run(bundle, windows, classifier, num_clips: int) -> dict | None:
             }
     if not evaluate.process_state().is_main_process:
         return None
-    share = [r["source_share"] for r in rows.values()]
-    correlation = {key: float(spearmanr(share, [r[key] for r in rows.values()]).statistic)
-                   for key in ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")}
     config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
               "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start}
-    return {"config": config, "rows": rows, "spearman_with_source_share": correlation}
+    return {"config": config, "rows": rows, **correlations(rows)}
+
+
+def correlations(rows: dict) -> dict:
+    """Spearman rank correlation over the rows of each FID with the source share and with the control energy."""
+    def rho(column: str) -> dict:
+        values = [r[column] for r in rows.values()]
+        return {key: float(spearmanr(values, [r[key] for r in rows.values()]).statistic) for key in FIDS}
+    return {"spearman_with_source_share": rho("source_share"), "spearman_with_energy": rho("energy_total")}
 
 
 def _fmt(value) -> str:
@@ -75,8 +84,14 @@ def _fmt(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
+def _correlation_line(against: str, rho: dict, count: int, remark: str = "") -> str:
+    return (f"Spearman rank correlation with the {against} over the {count} rows: FID_k {rho['fid_k']:.2f}, FID_m "
+            f"{rho['fid_m']:.2f}; share-matched FID_k {rho['fid_k_matched']:.2f}, FID_m {rho['fid_m_matched']:.2f}"
+            f"{remark}.")
+
+
 def write_markdown(result: dict, path: Path) -> Path:
-    config, rho = result["config"], result["spearman_with_source_share"]
+    config = result["config"]
     lines = ["# Per-window FID against the share of source-like windows", "",
              f"{config['num_clips']} clips per row, K = {config['num_segments']}, seeds from {config['seed']}, "
              f"GT = training split, guidance scale {config['guidance_scale']} for all; {config['seconds']:.0f} s. "
@@ -91,9 +106,10 @@ def write_markdown(result: dict, path: Path) -> Path:
                  r["source_share"], r["target_prob_end"],
                  r["rise_ratio"], r["gradual"], r["energy_total"], r["final_weights"]]
         lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
-    lines += ["", f"Spearman rank correlation with the source share over the {len(result['rows'])} rows: "
-              f"FID_k {rho['fid_k']:.2f}, FID_m {rho['fid_m']:.2f}; share-matched FID_k {rho['fid_k_matched']:.2f}, "
-              f"FID_m {rho['fid_m_matched']:.2f}.", ""]
+    count = len(result["rows"])
+    lines += ["", _correlation_line("source share", result["spearman_with_source_share"], count), "",
+              _correlation_line("control energy", result["spearman_with_energy"], count,
+                                " (negative: the lower a row's energy, the worse its FID)"), ""]
     path.write_text("\n".join(lines))
     return path
 
@@ -105,8 +121,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--from-json", type=Path,
+                        help="a written result: recompute the correlations, rewrite both files")
     args = parser.parse_args(argv)
-    result = run(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips)
+    if args.from_json is not None:
+        if not args.from_json.is_file():
+            parser.error(f"--from-json: no file {args.from_json}")
+        result = json.loads(args.from_json.read_text())
+        result.update(correlations(result["rows"]))
+    else:
+        result = run(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips)
     if result is None:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)

@@ -58,9 +58,9 @@ def validation_inputs(model: Path | None, classifier: Path | None, threads: int)
 
 
 def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict,
-         stitching: str = "copy") -> dict:
+         stitching: str = "copy", guidance_scale: float = 2.0) -> dict:
     config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa,
-                                    stitching=stitching)
+                                    stitching=stitching, guidance_scale=guidance_scale)
     results = evaluate.compare(*bundle, windows, classifier, config)
     return {m: {k: s[k] for k in KEPT} for m, s in results["methods"].items()}
 
@@ -71,11 +71,13 @@ def _relative_fid(scores: dict, baselines: dict) -> float:
     return 0.5 * (scores["fid_k"] / best["fid_k"] + scores["fid_m"] / best["fid_m"])
 
 
-def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitching: str = "copy") -> dict | None:
-    """Every setting of `names` against the baselines; None on processes other than the main one."""
+def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitching: str = "copy",
+          guidance_scale: float = 2.0) -> dict | None:
+    """Every setting of `names` against the baselines, all at one `guidance_scale`; None on processes other than
+    the main one."""
     start = time.perf_counter()
-    baselines = _run(bundle, windows, classifier, num_clips, BASELINES, BASE, stitching)
-    runs = {name: _run(bundle, windows, classifier, num_clips, ("mdpa",), SETTINGS[name], stitching)
+    baselines = _run(bundle, windows, classifier, num_clips, BASELINES, BASE, stitching, guidance_scale)
+    runs = {name: _run(bundle, windows, classifier, num_clips, ("mdpa",), SETTINGS[name], stitching, guidance_scale)
             for name in names}
     if not evaluate.process_state().is_main_process:
         return None
@@ -91,7 +93,7 @@ def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitchi
               f"drop {scores['max_drop']:.3g} admissible {scores['admissible']}", flush=True)
     admissible = {n: s for n, s in settings.items() if s["admissible"]}
     chosen = min(admissible, key=lambda n: admissible[n]["relative_fid"]) if admissible else None
-    config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
+    config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": guidance_scale,
               "num_segments": evaluate.CompareConfig().num_segments, "seconds": time.perf_counter() - start,
               "stitching": stitching,
               "rule": "admissible = monotone mean curve (drop <= 0.1) and rise >= 0.5 x linear's over the pairs "
@@ -135,15 +137,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
     parser.add_argument("--stitching", choices=STITCHINGS, default="copy",
                         help="of every row (writes sweep_mdpa_average.* for 'average')")
+    parser.add_argument("--guidance-scale", type=float, default=2.0,
+                        help="one CFG weight for every row (EDGE's 2; other values write sweep_mdpa_g<value>.*)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
+    if not args.guidance_scale > 0:
+        parser.error(f"--guidance-scale must be positive, got {args.guidance_scale}")
     result = sweep(*validation_inputs(args.model, args.classifier, args.threads), args.num_clips, args.settings,
-                   args.stitching)
+                   args.stitching, args.guidance_scale)
     if result is None:
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "sweep_mdpa" + ("" if args.stitching == "copy" else f"_{args.stitching}")
+    stem += "" if args.guidance_scale == 2.0 else f"_g{args.guidance_scale:g}"
     evaluate.write_json(result, args.out / f"{stem}.json")
     print(write_markdown(result, args.out / f"{stem}.md").read_text())
     return 0
