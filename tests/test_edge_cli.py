@@ -67,6 +67,37 @@ def test_transition_stitching_option_reaches_the_sampler(capsys, model_dir, tmp_
     assert code == 2 and "invalid choice: 'blend'" in err
 
 
+def test_stream_writes_the_whole_sequence_and_a_full_window_is_the_unstreamed_run(capsys, model_dir, tmp_path):
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "s.npz", **{"--segments": 4, "--stream": 2}))
+    assert code == 0, err
+    streamed = np.load(tmp_path / "s.npz")
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "u.npz", **{"--segments": 4}))
+    assert code == 0, err
+    whole = np.load(tmp_path / "u.npz")
+    assert streamed["features"].shape == whole["features"].shape  # L + (K-1)(L-o) frames either way
+    assert streamed["weights"].shape == (2, 4) and int(streamed["window_segments"]) == 2
+    assert "energy" not in streamed and "energy" in whole  # a streamed run has no whole-run records
+    assert streamed["weights"][:, 0].tolist() == [0.0, 0.0] and streamed["weights"][:, -1].tolist() == [1.0, 1.0]
+    assert not np.allclose(streamed["features"], whole["features"])  # windows of 2 see less than the whole run
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "w.npz", **{"--segments": 4, "--stream": 4}))
+    assert code == 0, err
+    np.testing.assert_array_equal(np.load(tmp_path / "w.npz")["features"], whole["features"])
+
+
+def test_trust_region_option_holds_the_weights_near_the_ramp(capsys, model_dir, tmp_path):
+    weights = {}
+    for radius in ("0.05", "0"):
+        out = tmp_path / f"r{radius}.npz"
+        code, _, err = run(capsys, *transition_args(model_dir, out, **{"--segments": 6, "--trust-region": radius}))
+        assert code == 0, err
+        data = np.load(out)
+        assert str(data["trust_region"]) == ("0.05" if radius == "0.05" else "none")
+        weights[radius] = data["weights"]
+    ramp = np.linspace(0, 1, 6)
+    assert np.abs(weights["0.05"] - ramp).max() <= 0.05 + 1e-6
+    assert not np.allclose(weights["0.05"], weights["0"])
+
+
 def test_mp4_without_ffmpeg_falls_back_to_gif_and_says_so(capsys, model_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "mp4_available", lambda: False)
     code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.mp4"))
@@ -80,6 +111,9 @@ BAD_INPUTS = {
     "one segment": ({"--segments": 1}, ["--segments must be at least 2"]),
     "zero steps": ({"--steps": 0}, ["--steps must be at least 1"]),
     "unknown method": ({"--method": "cubic"}, ["unknown method 'cubic'", "mdpa, mdpa-adam, linear, sigmoid, sine"]),
+    "stream window of 1": ({"--stream": 1}, ["--stream must be at least 2 segments per window, got 1"]),
+    "stream commit too large": ({"--stream": 2, "--commit": 2}, ["--commit must be between 1 and --stream - 1 = 1"]),
+    "stream a continuation": ({"--stream": 2, "--continue-from": "OUT/clip.npz"}, ["--stream cannot continue a clip"]),
     "unknown extension": ({"--out": "OUT/t.fbx"}, ["unsupported output file", ", ".join(SUPPORTED_EXTENSIONS)]),
     "missing model": ({"--model": "MISSING"}, ["model directory", "does not exist"]),
     "corrupt model": ({"--model": "CORRUPT"}, ["CORRUPT", "corrupt or incomplete", "config.json"]),

@@ -5,9 +5,11 @@ Subcommands: ``classes``, ``transition``, ``compare`` (evaluation, `dpa_edge.eva
 cosine schedule, eta 1, overlap L/2, eps re-derived from the clipped x0) with the model's segment length;
 only the mixing weights differ between methods. ``transition`` goes from ``--source`` to ``--target`` or along
 a ``--timeline`` of classes at segment indices (``everyday:0,dance:4,martial:8``), and may ``--continue-from`` a
-motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames). Mistakes a person can
-make (an unknown class, method or file type, a bad model directory or clip, a malformed timeline, fewer than 2
-segments, 0 steps) end with a message, a non-zero exit code and no output file.
+motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames) or ``--stream W`` a long
+sequence window by window (`LongRangeSampler.stream`: one window's memory and time per segment). Mistakes a
+person can make (an unknown class, method or file type, a bad model directory or clip, a malformed timeline,
+fewer than 2 segments, 0 steps, a window under 2 segments) end with a message, a non-zero exit code and no
+output file.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from dpa_edge.export import (
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.representation import num_joints_from_features, sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
-from dpa_guidance import SampleResult
+from dpa_guidance import SampleResult, StreamedSegment
 from dpa_guidance.energy import STITCHINGS
 from dpa_guidance.guidance import TransitionGuidance
 from dpa_guidance.timeline import check_timeline_indices
@@ -117,7 +119,7 @@ def check_method(method: str) -> str:
 
 
 def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None,
-                  stitching: str = "copy") -> TransitionGuidance:
+                  stitching: str = "copy", trust_region: float | None = None) -> TransitionGuidance:
     """The guidance of a method name, with the evaluation's settings (`dpa_edge.evaluate.DEFAULT_MDPA`).
 
     Args:
@@ -125,12 +127,26 @@ def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SC
         guidance_scale: CFG weight (or ``"edge_ramp"``).
         lam: weight of the overlap cost; ``None`` keeps the evaluation's.
         stitching: ``"copy"`` (EDGE's) or ``"average"`` (the overlapping predictions take their mean).
+        trust_region: the exact solver's radius around the ramp; ``None`` keeps the evaluation's (none), ``<= 0``
+            is none.
     """
     from dpa_edge.evaluate import DEFAULT_MDPA
     from dpa_edge.evaluate import make_guidance as evaluation_guidance
 
     knobs = dict(DEFAULT_MDPA) if lam is None else {**DEFAULT_MDPA, "lam": lam}
+    if trust_region is not None:
+        knobs["trust_region"] = trust_region if trust_region > 0 else None
     return evaluation_guidance(check_method(method), guidance_scale, knobs, stitching)
+
+
+@dataclass(frozen=True)
+class StreamedRun:
+    """What a streamed transition keeps of its windows (`LongRangeSampler.stream`): no whole-run records."""
+
+    window_segments: int
+    commit_segments: int
+    weights: torch.Tensor  # (steps, K): each segment's mixing weight at every step of the window that committed it
+    timesteps: torch.Tensor  # (steps,) every window's
 
 
 @dataclass(frozen=True)
@@ -138,7 +154,7 @@ class Transition:
     """A sampled transition: the assembled motion, the sampler's per-step records and the settings used."""
 
     motion: AssembledMotion
-    result: SampleResult
+    result: SampleResult | None  # None for a streamed run (`streamed`)
     method: str
     source: str
     target: str
@@ -152,11 +168,18 @@ class Transition:
     timeline: tuple[tuple[str, int], ...] | None = None  # (class, segment) waypoints, when not source -> target
     continued_from: str | None = None  # the clip whose last `known_frames` frames start the motion
     known_frames: int = 0
+    streamed: StreamedRun | None = None
+    trust_region: float | None = None  # M-DPA's (exact solver) radius around the ramp; None: none
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """(steps, K) the mixing weights of every segment at every step (of its window, when streamed)."""
+        return self.streamed.weights if self.result is None else self.result.weights[:, 0]
 
     @property
     def num_segments(self) -> int:
         """K."""
-        return self.result.weights.shape[-1]
+        return self.weights.shape[-1]
 
     def frame_segments(self) -> np.ndarray:
         """(T,) the 0-based segment whose mix each frame carries.
@@ -169,17 +192,26 @@ class Transition:
 
     def frame_weights(self) -> np.ndarray:
         """(T,) the final step's mixing weight of each frame's segment (`frame_segments`)."""
-        return self.result.weights[-1, 0].to(torch.float32).numpy()[self.frame_segments()]
+        return self.weights[-1].to(torch.float32).numpy()[self.frame_segments()]
 
     def records(self) -> dict[str, object]:
-        """The per-step records and settings saved beside the motion in a ``.npz``."""
-        result = self.result
+        """The per-step records and settings saved beside the motion in a ``.npz``.
+
+        A streamed run has its segments' weights but no energy, overlap cost or objective: those are per window.
+        """
+        result, streamed = self.result, self.streamed
+        if result is None:
+            run = {"timesteps": streamed.timesteps, "window_segments": streamed.window_segments,
+                   "commit_segments": streamed.commit_segments}
+        else:
+            run = {"energy": result.energy[:, 0], "overlap_cost": result.overlap_cost[:, 0],
+                   "objective": result.objective[:, 0], "timesteps": result.timesteps}
         return {
-            "weights": result.weights[:, 0], "energy": result.energy[:, 0], "overlap_cost": result.overlap_cost[:, 0],
-            "objective": result.objective[:, 0], "timesteps": result.timesteps, "class_names": np.array(self.classes),
+            "weights": self.weights, **run, "class_names": np.array(self.classes),
             "source": self.source, "target": self.target, "method": self.method, "seed": self.seed,
             "segment_length": self.segment_length, "overlap": self.overlap, "guidance_scale": str(self.guidance_scale),
             "lam": self.lam, "frame_weights": self.frame_weights(), "known_frames": self.known_frames,
+            **({} if self.method != "mdpa" else {"trust_region": str(self.trust_region or "none")}),
             **({} if self.timeline is None else {"timeline": format_timeline(self.timeline)}),
             **({} if self.continued_from is None else {"continued_from": self.continued_from}),
         }  # fmt: skip
@@ -249,6 +281,9 @@ def generate_transition(
     timeline: Sequence[tuple[str, int]] | None = None,
     continue_from: Clip | str | Path | None = None,
     stitching: str = "copy",
+    window_segments: int | None = None,
+    commit_segments: int = 1,
+    trust_region: float | None = None,
 ) -> Transition:
     """Sample one transition with EDGE's sampler and the given mixing method.
 
@@ -269,16 +304,22 @@ def generate_transition(
         continue_from: a clip (or its file, `dpa_edge.continuation.read_clip`) to continue: its last frames
             (up to one segment) are known frames, and the motion starts with them on the clip's root path.
         stitching: ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head) or ``"average"``.
+        window_segments: stream the sequence (`LongRangeSampler.stream`) with windows of this many segments
+            (>= 2); None samples all K segments together. A window of K or more segments is the unstreamed run.
+        commit_segments: segments committed per window when streaming, 1 .. window_segments - 1.
+        trust_region: M-DPA's radius around the ramp (`make_guidance`); None keeps the evaluation's (none). Over
+            many segments, and in a streamed window without a pin, only a radius keeps the weights on the ramp.
     """
     num_segments = resolve_segments(source, target, timeline, num_segments)
     _check_counts(num_segments, num_inference_steps)
+    _check_stream(window_segments, commit_segments, continue_from is not None)
     if timeline is None:
         conditions = {"source": torch.tensor(class_id(motion_model, source)),
                       "target": torch.tensor(class_id(motion_model, target))}  # fmt: skip
     else:
         conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index) for name, index in timeline]}
         source, target = timeline[0][0], timeline[-1][0]
-    guidance = make_guidance(method, guidance_scale, lam, stitching)
+    guidance = make_guidance(method, guidance_scale, lam, stitching, trust_region)
     model = motion_model.model
     preset = edge_sampling_preset(model, root_channels=sampler_root_channels(motion_model.normalizer))
     sampler = preset.sampler
@@ -288,14 +329,19 @@ def generate_transition(
         clip_frames = clip_features(clip, num_joints_from_features(model.config.nfeats), sampler.segment_length)
         known = clip_known_frames(clip_frames, motion_model.normalizer, num_segments, sampler.segment_length,
                                   sampler.overlap)  # fmt: skip
+    common = dict(null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats,
+                  guidance=guidance, num_inference_steps=num_inference_steps, eta=preset.eta,
+                  generator=torch.Generator().manual_seed(seed), progress=progress, **conditions)  # fmt: skip
     start = time.perf_counter()
-    result = sampler.sample(
-        null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats, guidance=guidance,
-        num_inference_steps=num_inference_steps, eta=preset.eta, generator=torch.Generator().manual_seed(seed),
-        progress=progress, known=known, **conditions,
-    )  # fmt: skip
+    result, streamed = None, None
+    if window_segments is None:
+        result = sampler.sample(known=known, **common)
+        segments = result.segments[0]
+    else:
+        committed = list(sampler.stream(window_segments=window_segments, commit_segments=commit_segments, **common))
+        segments, streamed = _streamed(committed, window_segments, commit_segments, sampler.scheduler.timesteps)
     wall_time = time.perf_counter() - start
-    segments = motion_model.normalizer.unnormalize(result.segments[0].to(torch.float32))
+    segments = motion_model.normalizer.unnormalize(segments.to(torch.float32))
     if clip_frames is not None:
         segments = continue_clip(segments, clip_frames, sampler.overlap)
     motion = assemble_motion(segments, sampler.overlap)
@@ -303,7 +349,28 @@ def generate_transition(
                       sampler.overlap, guidance_scale, guidance.config.lam, wall_time,
                       None if timeline is None else tuple((name, int(index)) for name, index in timeline),
                       None if continue_from is None else clip.source,
-                      0 if clip_frames is None else clip_frames.shape[0])  # fmt: skip
+                      0 if clip_frames is None else clip_frames.shape[0], streamed,
+                      getattr(guidance.config, "trust_region", None))  # fmt: skip
+
+
+def _streamed(committed: Sequence[StreamedSegment], window_segments: int, commit_segments: int,
+              timesteps: torch.Tensor) -> tuple[torch.Tensor, StreamedRun]:
+    """(K, L, F) segments of the first sequence and its `StreamedRun`, from the stream's committed segments."""
+    segments = torch.stack([s.segment[0] for s in committed])
+    weights = torch.stack([s.weights[:, 0] for s in committed], dim=-1)
+    return segments, StreamedRun(window_segments, commit_segments, weights, timesteps.clone())
+
+
+def _check_stream(window_segments: int | None, commit_segments: int, continuing: bool) -> None:
+    """UsageErrors for a window under 2 segments, a commit count outside 1 .. W - 1, or streaming a continuation."""
+    if window_segments is None:
+        return
+    if window_segments < 2:
+        raise UsageError(f"--stream must be at least 2 segments per window, got {window_segments}")
+    if not 1 <= commit_segments <= window_segments - 1:
+        raise UsageError(f"--commit must be between 1 and --stream - 1 = {window_segments - 1}, got {commit_segments}")
+    if continuing:
+        raise UsageError("--stream cannot continue a clip (--continue-from): give one or the other")
 
 
 def _check_counts(num_segments: int, num_inference_steps: int) -> None:
@@ -360,20 +427,23 @@ def _cmd_transition(args: argparse.Namespace) -> int:
     check_method(args.method)  # refuse an unknown method, layout or clip before loading anything
     timeline = None if args.timeline is None else parse_timeline(args.timeline)
     _check_counts(resolve_segments(args.source, args.target, timeline, args.segments), args.steps)
+    _check_stream(args.stream, args.commit, args.continue_from is not None)
     clip = None if args.continue_from is None else read_clip(args.continue_from)
     motion_model = load_motion_model(args.model)
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
         args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
-        stitching=args.stitching,
+        stitching=args.stitching, window_segments=args.stream, commit_segments=args.commit,
+        trust_region=args.trust_region,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
         layout = (f"{transition.source} -> {transition.target}" if transition.timeline is None
                   else format_timeline(transition.timeline))
         continued = f", the first {transition.known_frames} from {transition.continued_from}" if clip else ""
-        print(f"wrote {written} ({transition.motion.num_frames} frames{continued}, {transition.method}, {layout}, "
-              f"{transition.wall_time:.1f} s sampling)")  # fmt: skip
+        streamed = f", streamed in windows of {args.stream} segments" if args.stream else ""
+        print(f"wrote {written} ({transition.motion.num_frames} frames{continued}{streamed}, {transition.method}, "
+              f"{layout}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
     return 0
 
 
@@ -518,9 +588,17 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
                             help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
     transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
+    transition.add_argument("--trust-region", type=float, metavar="R",
+                            help="M-DPA's radius around the ramp (default: the evaluation's, none; <= 0: none); "
+                                 "0.2 keeps long or streamed transitions ramp-like")
     transition.add_argument("--stitching", choices=STITCHINGS, default="copy",
                             help="overlapping predictions: copy segment k's tail into k+1's head (default, EDGE's) "
                                  "or average both (benchmarks/results/compare_average_stitching.md)")
+    transition.add_argument("--stream", type=int, metavar="W",
+                            help="generate window by window, W segments at a time (memory and time per segment of "
+                                 "one window, for long sequences); the output has no per-step energy records")
+    transition.add_argument("--commit", type=int, default=1, metavar="C",
+                            help="with --stream: segments kept per window, 1 .. W - 1 (default %(default)s)")
     transition.add_argument("--model", type=Path, help=model_help)
     transition.add_argument("--quiet", action="store_true", help="no progress bars or messages")
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
