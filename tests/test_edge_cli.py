@@ -149,6 +149,9 @@ def test_classes_with_a_missing_model_names_it(capsys, tmp_path):
 def test_malformed_option_returns_argparse_code(capsys, model_dir, tmp_path):
     code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.npz", **{"--steps": "many"}))
     assert code == 2 and "invalid int value" in err
+    code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.npz", **{"--trust-region": "nan"}))
+    assert code == 2 and "argument --trust-region: must be a finite number, got 'nan'" in err
+    assert not (tmp_path / "t.npz").exists()
 
 
 def test_delegated_subcommands_get_their_arguments(capsys, monkeypatch):

@@ -221,6 +221,9 @@ def test_parser_builds_the_config():
     assert config.hold_target == 2 and config.methods == ("step",) and config.stitching == "average"
     assert evaluate.make_guidance("sine", stitching="average").config.stitching == "average"
     assert evaluate.make_guidance("mdpa-adam", stitching="average").config.stitching == "average"
+    for radius in ("nan", "inf"):  # float() takes them; `> 0` would silently read NaN as "no trust region"
+        with pytest.raises(ValueError, match="--trust-region must be a finite number"):
+            evaluate._config_from_args(evaluate.build_parser().parse_args(["--trust-region", radius]))
 
 
 def test_gradualness_compares_rise_lengths_on_common_pairs():

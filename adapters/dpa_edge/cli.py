@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -562,6 +563,17 @@ def _guidance_scale(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"must be a number or 'edge_ramp', got {text!r}") from None
 
 
+def _finite_float(text: str) -> float:
+    """Parse a number, refusing NaN and infinities (which ``float`` accepts)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``dpa-motion`` argument parser."""
     parser = argparse.ArgumentParser(prog="dpa-motion", description="Long-range motion transitions with M-DPA.")
@@ -588,7 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
                             help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
     transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
-    transition.add_argument("--trust-region", type=float, metavar="R",
+    transition.add_argument("--trust-region", type=_finite_float, metavar="R",
                             help="M-DPA's radius around the ramp (default: the evaluation's, none; <= 0: none); "
                                  "0.2 keeps long or streamed transitions ramp-like")
     transition.add_argument("--stitching", choices=STITCHINGS, default="copy",

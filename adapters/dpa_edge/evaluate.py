@@ -899,9 +899,12 @@ def _check_timeline_arg(parser: argparse.ArgumentParser, args: argparse.Namespac
 
 
 def _config_from_args(args: argparse.Namespace) -> CompareConfig:
-    """The `CompareConfig` of parsed arguments."""
+    """The `CompareConfig` of parsed arguments (a ValueError for a NaN or infinite --trust-region)."""
+    radius = args.trust_region
+    if radius is not None and not math.isfinite(radius):
+        raise ValueError(f"--trust-region must be a finite number (<= 0: none), got {radius}")
     mdpa = {"lam": args.lam, "energy_weighting": args.energy_weighting, "init": args.init,
-            "trust_region": args.trust_region if args.trust_region is not None and args.trust_region > 0 else None}
+            "trust_region": radius if radius is not None and radius > 0 else None}
     return CompareConfig(num_clips=args.num_clips, seed=args.seed, num_segments=args.segments, source=args.source,
                          targets=tuple(args.target) if args.target else None, guidance_scale=args.guidance_scale,
                          mdpa=mdpa, num_inference_steps=args.steps, frame_time=args.frame_time,
