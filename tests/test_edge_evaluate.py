@@ -205,7 +205,8 @@ def test_held_target_runs_every_method_over_the_first_segments():
         assert sum(v["count"] for v in scores["matched_draw"].values()) == 8
     assert "FID_m sm" in evaluate.format_table(results)
     for bad, match in (({"hold_target": 3}, "1 .. K - 2 = 2"), ({"hold_target": 2, "continuation": True}, "cannot"),
-                       ({"methods": ("cosine",)}, "subset"), ({"stitching": "blend"}, "`stitching` must be one of")):
+                       ({"methods": ("cosine",)}, "subset"), ({"stitching": "blend"}, "`stitching` must be one of"),
+                       ({"seed": -1}, "`seed` must be >= 0, got -1")):
         with pytest.raises(ValueError, match=match):
             evaluate.CompareConfig(num_segments=4, **bad)
 

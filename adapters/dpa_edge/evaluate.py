@@ -223,6 +223,8 @@ class CompareConfig:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
             if int(getattr(self, name)) < (2 if name in ("num_clips", "num_segments") else 1):
                 raise ValueError(f"`{name}` is too small, got {getattr(self, name)}")
+        if int(self.seed) < 0:  # numpy's generators take seeds >= 0 only
+            raise ValueError(f"`seed` must be >= 0, got {self.seed}")
         check_stitching(self.stitching)
         if self.frame_time not in FRAME_TIMES:
             raise ValueError(f"`frame_time` must be one of {FRAME_TIMES}, got {self.frame_time!r}")
