@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from scipy.stats import spearmanr
-from sweep_mdpa import SWEEP_SEED, validation_inputs
+from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs
 
 from dpa_edge import evaluate
 
@@ -76,14 +76,6 @@ def correlations(rows: dict) -> dict:
     return {"spearman_with_source_share": rho("source_share"), "spearman_with_energy": rho("energy_total")}
 
 
-def _fmt(value) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, list):
-        return " / ".join(f"{v:.2f}" for v in value)
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
-
-
 def _correlation_line(against: str, rho: dict, count: int, remark: str = "") -> str:
     return (f"Spearman rank correlation with the {against} over the {count} rows: FID_k {rho['fid_k']:.2f}, FID_m "
             f"{rho['fid_m']:.2f}; share-matched FID_k {rho['fid_k_matched']:.2f}, FID_m {rho['fid_m_matched']:.2f}"
@@ -105,7 +97,7 @@ def write_markdown(result: dict, path: Path) -> Path:
         cells = [r["hold_target"], r["fid_k"], r["fid_m"], r["fid_k_matched"], r["fid_m_matched"],
                  r["source_share"], r["target_prob_end"],
                  r["rise_ratio"], r["gradual"], r["energy_total"], r["final_weights"]]
-        lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
+        lines.append(f"| {name} | " + " | ".join(format_cell(c) for c in cells) + " |")
     count = len(result["rows"])
     lines += ["", _correlation_line("source share", result["spearman_with_source_share"], count), "",
               _correlation_line("control energy", result["spearman_with_energy"], count,

@@ -21,7 +21,7 @@ import argparse
 import time
 from pathlib import Path
 
-from sweep_mdpa import SWEEP_SEED, validation_inputs
+from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs
 
 from dpa_edge import evaluate
 
@@ -52,14 +52,6 @@ def run(bundle, windows, classifier, fine_classifier, num_clips: int, sources: t
     return {"config": config, "rows": rows}
 
 
-def _fmt(value) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, list):
-        return " / ".join(f"{v:.2f}" for v in value)
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
-
-
 def write_markdown(result: dict, path: Path) -> Path:
     config = result["config"]
     lines = ["# M-DPA from the calmest source and from the farthest one", "",
@@ -73,7 +65,7 @@ def write_markdown(result: dict, path: Path) -> Path:
     for name, r in result["rows"].items():
         cells = [r["fid_k"], r["fid_m"], r["source_share"], r["target_prob_end"], r["rise_ratio"],
                  r["fine_rise_ratio"], r["fine_gradual"], r["energy_total"], r["final_weights"]]
-        lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
+        lines.append(f"| {name} | " + " | ".join(format_cell(c) for c in cells) + " |")
     path.write_text("\n".join(lines + [""]))
     return path
 

@@ -103,9 +103,12 @@ def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitchi
             "chosen_mdpa": SETTINGS[chosen] if chosen else None}
 
 
-def _fmt(value) -> str:
+def format_cell(value) -> str:
+    """A markdown table cell of the benchmarks: ``-`` for None, 4 significant digits, lists as ``a / b / c``."""
     if value is None:
         return "-"
+    if isinstance(value, list):
+        return " / ".join(f"{v:.2f}" for v in value)
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
@@ -123,7 +126,7 @@ def write_markdown(result: dict, path: Path) -> Path:
     for name, s in rows.items():
         cells = [s["fid_k"], s["fid_m"], s["div_k"], s["div_m"], s["target_prob_end"], s["rise_frames"],
                  s.get("rise_ratio"), s["max_drop"], s["seam_percentile"], s.get("admissible"), s.get("relative_fid")]
-        lines.append(f"| {name} | " + " | ".join(_fmt(c) for c in cells) + " |")
+        lines.append(f"| {name} | " + " | ".join(format_cell(c) for c in cells) + " |")
     lines += ["", f"Chosen: **{result['chosen']}** = `{result['chosen_mdpa']}`.", ""]
     path.write_text("\n".join(lines))
     return path
