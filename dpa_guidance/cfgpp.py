@@ -28,7 +28,6 @@ import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
 from .conversions import NoiseLevel, _bcast, from_x0, to_eps, to_x0
-from .energy import stitch_overlaps
 
 MIXINGS = ("cfg", "cfg++")
 CFGPP_SCHEDULERS = (DDIMScheduler, DDPMScheduler)
@@ -46,21 +45,20 @@ def check_mixing(mixing: str, scheduler=None) -> str:
 
 
 def cfgpp_step_inputs(prediction: torch.Tensor, uncond: torch.Tensor, x_t: torch.Tensor, prediction_type: str,
-                      level: NoiseLevel, overlap: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+                      level: NoiseLevel) -> tuple[torch.Tensor, torch.Tensor]:
     """What ``scheduler.step`` takes for CFG++: ``(model_output, sample)`` at the virtual state ``x~``.
 
     Args:
         prediction: the stitched mixed native prediction P, (B, K, L, *F).
-        uncond: the unconditional native prediction U, stitched here like P.
+        uncond: the unconditional native prediction U, stitched like P.
         x_t: the state, (B, K, L, *F).
         prediction_type: the native prediction's type (``"epsilon"``, ``"sample"``, ``"v_prediction"``).
         level: the step's ``(alpha, sigma)`` = ``(sqrt(abar), sqrt(1 - abar))``, scalars or (B,).
-        overlap: frames shared by consecutive segments.
 
     Returns:
         The native prediction with x0 = x0(P) at ``x~ = alpha x0(P) + sigma eps(U)``, and ``x~``.
     """
     x0 = to_x0(prediction, x_t, prediction_type, level)
-    eps = to_eps(stitch_overlaps(uncond, overlap), x_t, prediction_type, level)
+    eps = to_eps(uncond, x_t, prediction_type, level)
     sample = _bcast(level.alpha, x0) * x0 + _bcast(level.sigma, eps) * eps
     return from_x0(x0, sample, prediction_type, level), sample

@@ -7,9 +7,12 @@ scale ``s`` and the model's native predictions ``U`` (unconditional), ``A`` (sou
     u_k(w) = eps(P_k(w)) - eps(U)                                 control            (Eq. 4)
     E(w)   = sum_k mean(u_k^2)                                    raw control energy (Eq. 8)
     C(w)   = sum_k mean((R(x0(P_k))[L-o:] - R(x0(P_k+1))[:o])^2)  overlap cost       (Eq. 9)
-    J(w)   = energy_weight * c_t * E(w) + lam * C(w) + pins + prior
+    V(w)   = sum_k mean((D x0(P_k)[L-o:] - D x0(P_k+1)[:o])^2)    junction cost (D: frame difference)
+    J(w)   = energy_weight * c_t * E(w) + lam * C(w) + junction_weight * V(w) + pins + prior
 
-``R`` subtracts each overlap window's first-frame value on the root-translation channels. Every term
+``R`` subtracts each overlap window's first-frame value on the root-translation channels. ``V`` asks the two
+segments to move alike across their shared frames (velocity; with ``junction_order=2`` also acceleration): under
+any stitching the velocity of the stitched sequence at an overlap's boundaries is then continuous. Every term
 is a square of an affine function of w, so ``J(w) = w^T Q w + 2 q^T w + c`` with a tridiagonal Q
 (:meth:`MixingProblem.quadratic`), which :func:`dpa_guidance.solvers.solve_exact` minimises exactly.
 """
@@ -23,11 +26,13 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_coefficients, x0_coefficients
+from .stitching import DEFAULT_BLEND_WINDOW, STITCHINGS, check_stitching, stitch_overlaps
+
+__all__ = ["DEFAULT_PINS", "ENERGY_WEIGHTINGS", "JUNCTION_ORDERS", "ROOT_ALIGNMENTS", "STITCHINGS", "MixingProblem",
+           "check_stitching", "normalize_pins", "ramp_weights", "step_energy_scale", "stitch_overlaps"]
 
 ROOT_ALIGNMENTS = ("cost", "shift")
-STITCHINGS = ("copy", "average")
-"""How the mixed predictions are made to agree on the overlaps: ``"copy"`` (EDGE's and the paper's: segment k's
-tail overwrites segment k+1's head) or ``"average"`` (both take their mean, so neither segment owns the frames)."""
+JUNCTION_ORDERS = (1, 2)
 ENERGY_WEIGHTINGS = ("none", "ddim", "kl")
 DEFAULT_PINS = {0: 0.0, -1: 1.0}
 
@@ -90,8 +95,11 @@ class MixingProblem:
         root_channels: indices on the first feature axis holding root translation.
         root_alignment: ``"cost"`` compares overlap windows relative to their first frame;
             ``"shift"`` also moves segment k+1's root to continue segment k's (see :meth:`stitch`).
-        stitching: ``"copy"`` (default) or ``"average"`` (`STITCHINGS`), how :meth:`stitch` makes the overlaps
-            agree; ``"average"`` needs ``2 o <= L`` (each frame shared by two segments at most).
+        stitching: how :meth:`stitch` makes the overlaps agree: ``"copy"`` (default, EDGE's), ``"average"`` or
+            ``"crossfade"`` (`dpa_guidance.stitching.STITCHINGS`), for every overlap ``0 <= o < L``.
+        blend_window: the crossfade's ramp, ``"cosine"`` (default) or ``"linear"`` (`BLEND_WINDOWS`).
+        junction_weight: weight of the junction cost V in J (0: none); needs ``o > junction_order``.
+        junction_order: 1 (velocity) or 2 (velocity and acceleration) in V.
         pin_weight: ``None`` for hard pins, else the weight of ``sum (w_k - pin_k)^2`` in J.
         prior_weight, w_ref: adds ``prior_weight * sum_k (w_k - w_ref_k)^2``; ``w_ref`` (K,) or
             (B, K), default the linear ramp.
@@ -119,6 +127,9 @@ class MixingProblem:
         w_ref: torch.Tensor | None = None,
         sigma: torch.Tensor | float | None = None,
         stitching: str = "copy",
+        blend_window: str = DEFAULT_BLEND_WINDOW,
+        junction_weight: float = 0.0,
+        junction_order: int = 1,
     ) -> None:
         self.prediction_type = check_prediction_type(prediction_type)
         _check_states(x_t, uncond, source, target)
@@ -128,8 +139,9 @@ class MixingProblem:
             raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {L}, got {overlap}.")
         if root_alignment not in ROOT_ALIGNMENTS:
             raise ValueError(f"`root_alignment` must be one of {ROOT_ALIGNMENTS}, got {root_alignment!r}.")
-        check_stitching(stitching, overlap, L)
-        for name, value in (("lam", lam), ("energy_weight", energy_weight), ("prior_weight", prior_weight)):
+        check_stitching(stitching, blend_window)
+        for name, value in (("lam", lam), ("energy_weight", energy_weight), ("prior_weight", prior_weight),
+                            ("junction_weight", junction_weight)):
             if not (math.isfinite(float(value)) and float(value) >= 0):
                 raise ValueError(f"`{name}` must be a finite number >= 0, got {value}.")
         if pin_weight is not None and not (math.isfinite(float(pin_weight)) and float(pin_weight) >= 0):
@@ -140,7 +152,9 @@ class MixingProblem:
         self.pin_weight = None if pin_weight is None else float(pin_weight)
         self.pins = normalize_pins(pins, K)
         self.root_alignment = root_alignment
-        self.stitching = stitching
+        self.stitching, self.blend_window = stitching, blend_window
+        self.junction_weight, self.junction_order = float(junction_weight), _check_junction(
+            junction_order, junction_weight, overlap)
         self.root_channels = _check_root_channels(root_channels, x_t)
         self.level = _noise_level(prediction_type, alpha_bar, sigma, B)
         self.energy_scale = _per_batch(energy_scale, B, "energy_scale")
@@ -178,11 +192,20 @@ class MixingProblem:
         tails, heads = self._windows(self.x0(w))
         return (tails - heads).pow(2).flatten(2).mean(-1).sum(-1)
 
+    def junction_cost(self, w: torch.Tensor) -> torch.Tensor:
+        """Junction cost V(w): how differently consecutive segments move across their shared frames, (B,)."""
+        if not self._has_junction:
+            return self.x_t.new_zeros(self.batch_size)
+        tails, heads = self._junction_windows(self.x0(w))
+        return (tails - heads).pow(2).flatten(2).mean(-1).sum(-1)
+
     def objective(self, w: torch.Tensor) -> torch.Tensor:
         """J(w) with the step's energy scale, soft pins and prior, (B,)."""
         w = self._check_w(w)
         scale = _bcast(self.energy_scale, w[:, 0]).to(self.p0.dtype)
         total = self.energy_weight * scale * self.energy(w) + self.lam * self.overlap_cost(w)
+        if self._has_junction:
+            total = total + self.junction_weight * self.junction_cost(w)
         if self.pin_weight is not None and self.pins:
             idx, val = self._pin_tensors(w)
             total = total + self.pin_weight * (w[:, idx] - val).pow(2).sum(-1)
@@ -192,12 +215,13 @@ class MixingProblem:
 
     # ------------------------------------------------------------------------------ quadratic form
     @functools.cached_property
-    def _grams(self) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Raw inner products in float64: the energy Gram (B, K, 2, 2) and the overlap Gram (B, K-1, 3, 3).
+    def _grams(self) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Raw inner products in float64: energy (B, K, 2, 2), overlap and junction Grams (B, K-1, 3, 3).
 
         Energy: of ``[dP, P0 - U]`` scaled so that ``mean(u_k^2) = [w_k, 1] G [w_k, 1]^T``. Overlap: of
         ``[b_k, -e_k+1, r_k] / m`` with ``R(x0_k)[L-o:] - R(x0_k+1)[:o] = w_k b_k - w_k+1 e_k+1 + r_k``
-        (None without overlap).
+        (None without overlap); junction: the same with the frame differences of the windows (None without
+        a junction term).
 
         One batched contraction per term in the input dtype; only the small systems are float64.
         """
@@ -207,25 +231,28 @@ class MixingProblem:
         raw_scale = self._eps_scale.to(**f64) ** 2 / n  # u = eps_scale * (P - U)
         energy = torch.einsum("bkin,bkjn->bkij", e_vecs, e_vecs).to(**f64) * raw_scale[:, None, None, None]
         if self.overlap == 0 or self.num_segments < 2:
-            return energy, None
+            return energy, None, None
         dx = _bcast(self._x0_scale, self.dp) * self.dp  # x0(P(w)) = X0 + w * dx
-        b, e_head = self._windows(dx)
-        tail0, head0 = self._windows(self.p0 * _bcast(self._x0_scale, self.p0) + self._x0_offset)
-        o_vecs = torch.stack([b, -e_head, tail0 - head0], dim=2).flatten(3)  # (B, K-1, 3, m)
-        overlap = torch.einsum("bkin,bkjn->bkij", o_vecs, o_vecs).to(torch.float64) / o_vecs.shape[-1]
-        return energy, overlap
+        x0_base = self.p0 * _bcast(self._x0_scale, self.p0) + self._x0_offset
+        overlap = _pair_gram(self._windows(dx), self._windows(x0_base))
+        junction = None
+        if self._has_junction:
+            junction = _pair_gram(self._junction_windows(dx), self._junction_windows(x0_base))
+        return energy, overlap, junction
 
     def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal."""
         B, K = self.batch_size, self.num_segments
         f64 = dict(dtype=torch.float64, device=self.p0.device)
-        energy, overlap = self._grams
+        energy, overlap, junction = self._grams
         scale = (self.energy_weight * self.energy_scale.to(**f64))[:, None]
         Q = torch.diag_embed(scale * energy[..., 0, 0])
         q = scale * energy[..., 0, 1]
         c = (scale * energy[..., 1, 1]).sum(-1)
-        if overlap is not None and self.lam > 0:
-            g = self.lam * overlap
+        pairs = [(weight, gram) for weight, gram in ((self.lam, overlap), (self.junction_weight, junction))
+                 if gram is not None and weight > 0]
+        if pairs:
+            g = sum(weight * gram for weight, gram in pairs)
             i = torch.arange(K - 1, device=Q.device)
             Q[:, i, i] += g[..., 0, 0]
             Q[:, i + 1, i + 1] += g[..., 1, 1]
@@ -253,7 +280,7 @@ class MixingProblem:
         the predictions (what the sampler records at every step).
         """
         w = self._check_w(w).to(dtype=torch.float64, device=self.p0.device)
-        energy_gram, overlap_gram = self._grams
+        energy_gram, overlap_gram, _ = self._grams
         one = torch.ones_like(w)
         v = torch.stack([w, one], dim=-1)  # (B, K, 2)
         energy = torch.einsum("bki,bkij,bkj->b", v, energy_gram, v)
@@ -267,9 +294,11 @@ class MixingProblem:
 
     # ------------------------------------------------------------------------------------ stitching
     def stitch(self, prediction: torch.Tensor) -> torch.Tensor:
-        """Hard-stitch a native prediction: ``P_k+1[:o] <- P_k[L-o:]`` (after the root shift if chosen).
+        """Stitch a native prediction with the problem's stitching (after the root shift if chosen).
 
-        With ``stitching="average"`` both get ``(P_k[L-o:] + P_k+1[:o]) / 2`` instead.
+        ``"copy"``: ``P_k+1[:o] <- P_k[L-o:]``; ``"average"`` and ``"crossfade"``: the windowed mean of the
+        segments holding each frame, written to all of them (`dpa_guidance.stitching`). The map is affine in
+        the predictions, so the objective stays quadratic whatever the stitching.
 
         With ``root_alignment="shift"`` the root channels of segment k+1's x0 are first offset by
         ``x0_k[L-o] - x0_k+1[0]`` (accumulated along the sequence), then converted back to the
@@ -277,7 +306,7 @@ class MixingProblem:
         """
         if self.root_alignment == "shift" and self.root_channels and self.overlap > 0:
             prediction = self._shift_roots(prediction)
-        return stitch_overlaps(prediction, self.overlap, self.stitching)
+        return stitch_overlaps(prediction, self.overlap, self.stitching, self.blend_window)
 
     def _shift_roots(self, prediction: torch.Tensor) -> torch.Tensor:
         x0 = _bcast(self._x0_scale, prediction) * prediction + self._x0_offset
@@ -300,6 +329,20 @@ class MixingProblem:
             tails[:, :, :, rc] = tails[:, :, :, rc] - tails[:, :, :1, rc]
             heads[:, :, :, rc] = heads[:, :, :, rc] - heads[:, :, :1, rc]
         return tails, heads
+
+    @property
+    def _has_junction(self) -> bool:
+        return self.junction_weight > 0 and self.overlap > 0 and self.num_segments > 1
+
+    def _junction_windows(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Frame differences of the tails ``x_k[L-o:]`` and heads ``x_k+1[:o]`` (order 2: and their differences)."""
+        L, o = self.segment_length, self.overlap
+        tails, heads = x[:, :-1, L - o :], x[:, 1:, :o]
+        first = (tails.diff(dim=2), heads.diff(dim=2))
+        if self.junction_order == 1:
+            return first
+        second = (first[0].diff(dim=2), first[1].diff(dim=2))
+        return torch.cat([first[0], second[0]], dim=2), torch.cat([first[1], second[1]], dim=2)
 
     def _reference(self, w_ref: torch.Tensor | None) -> torch.Tensor:
         K = self.num_segments
@@ -334,34 +377,21 @@ class MixingProblem:
                 f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
 
 
-def check_stitching(stitching: str, overlap: int | None = None, segment_length: int | None = None) -> None:
-    """Refuse an unknown stitching and, given the layout, ``"average"`` for frames shared by 3+ segments."""
-    if stitching not in STITCHINGS:
-        raise ValueError(f"`stitching` must be one of {STITCHINGS}, got {stitching!r}.")
-    if overlap is None or segment_length is None:
-        return
-    if stitching == "average" and 2 * int(overlap) > int(segment_length):
-        raise ValueError(f"`stitching='average'` needs overlap <= segment length / 2 ({segment_length // 2}), "
-                         f"got {overlap}; use 'copy' for longer overlaps.")
+def _pair_gram(coefficients: tuple[torch.Tensor, torch.Tensor],
+               base: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """Gram (B, K-1, 3, 3) of ``[b_k, -e_k+1, r_k] / sqrt(m)`` for ``w_k b_k - w_k+1 e_k+1 + r_k`` per pair."""
+    (b, e_head), (tail0, head0) = coefficients, base
+    vecs = torch.stack([b, -e_head, tail0 - head0], dim=2).flatten(3)  # (B, K-1, 3, m)
+    return torch.einsum("bkin,bkjn->bkij", vecs, vecs).to(torch.float64) / vecs.shape[-1]
 
 
-def stitch_overlaps(x: torch.Tensor, overlap: int, stitching: str = "copy") -> torch.Tensor:
-    """Make consecutive segments agree on their ``overlap`` frames (`STITCHINGS`).
-
-    ``x`` is (B, K, L, *F). ``"copy"``: each segment's last frames overwrite the next segment's first ones, in
-    order k = 0..K-2, so that overlaps longer than L/2 chain correctly. ``"average"``: both take their mean
-    (overlap <= L/2).
-    """
-    if overlap == 0:
-        return x
-    L = x.shape[2]
-    check_stitching(stitching, overlap, L)
-    x = x.clone()
-    for k in range(x.shape[1] - 1):
-        if stitching == "average":
-            x[:, k, L - overlap :] = 0.5 * (x[:, k, L - overlap :] + x[:, k + 1, :overlap])
-        x[:, k + 1, :overlap] = x[:, k, L - overlap :]
-    return x
+def _check_junction(order: int, weight: float, overlap: int) -> int:
+    if order not in JUNCTION_ORDERS:
+        raise ValueError(f"`junction_order` must be one of {JUNCTION_ORDERS}, got {order!r}.")
+    if float(weight) > 0 and 0 < int(overlap) <= order:
+        raise ValueError(f"`junction_weight > 0` with `junction_order={order}` needs overlap > {order} frames "
+                         f"(differences inside the shared frames), got overlap {overlap}.")
+    return int(order)
 
 
 def _seg(w: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

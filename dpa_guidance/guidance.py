@@ -61,18 +61,10 @@ from diffusers.guiders.guider_utils import BaseGuidance, GuiderOutput
 
 from .cfgpp import cfgpp_step_inputs, check_mixing
 from .conversions import NoiseLevel, StepLevels, resolve_prediction_type, scheduler_levels
-from .energy import (
-    DEFAULT_PINS,
-    ENERGY_WEIGHTINGS,
-    ROOT_ALIGNMENTS,
-    MixingProblem,
-    check_stitching,
-    normalize_pins,
-    step_energy_scale,
-    stitch_overlaps,
-)
+from .energy import DEFAULT_PINS, ENERGY_WEIGHTINGS, ROOT_ALIGNMENTS, MixingProblem, normalize_pins, step_energy_scale
 from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
 from .solvers import initial_weights, solve_adam, solve_exact
+from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, stitch_overlaps
 from .timeline import resolve_positions, segment_positions
 
 if TYPE_CHECKING:
@@ -200,14 +192,16 @@ class TransitionGuidance(BaseGuidance):
     _input_predictions = ["pred_cond_source", "pred_cond_target", "pred_uncond"]
 
     def __init__(self, guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                 mixing="cfg", stitching="copy"):
+                 mixing="cfg", stitching="copy", blend_window=DEFAULT_BLEND_WINDOW, junction_weight=0.0,
+                 junction_order=1):
         with _quiet_experimental_warning():
             super().__init__(start=start, stop=stop, enabled=enabled)
         check_guidance_scale(guidance_scale)
-        _check_nonnegative(lam=lam, energy_weight=energy_weight)
+        _check_nonnegative(lam=lam, energy_weight=energy_weight, junction_weight=junction_weight)
         _check_choice("energy_weighting", energy_weighting, ENERGY_WEIGHTINGS)
         _check_choice("root_alignment", root_alignment, ROOT_ALIGNMENTS)
-        check_stitching(stitching)
+        check_stitching(stitching, blend_window)
+        _check_choice("junction_order", junction_order, (1, 2))
         check_mixing(mixing)
         # Run-time state of a user-driven loop (not config): see set_scheduler / set_layout / set_state.
         self._scheduler = None
@@ -229,10 +223,11 @@ class TransitionGuidance(BaseGuidance):
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
                       guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0, pins=None,
-                      positions=None) -> MixingProblem:
+                      positions=None, stitching=None, blend_window=None) -> MixingProblem:
         """The :class:`MixingProblem` of one step with this guidance's weights of the objective.
 
         ``positions`` (K,) place the segments for the prior's reference weights (default: from ``pins``).
+        ``stitching`` and ``blend_window`` replace the configured ones when given (a sampler's own).
         """
         pins = DEFAULT_PINS if pins is None else pins
         return MixingProblem(
@@ -240,7 +235,9 @@ class TransitionGuidance(BaseGuidance):
             guidance_scale=guidance_scale, overlap=overlap, lam=self.config.lam,
             energy_weight=self.config.energy_weight, energy_scale=energy_scale,
             pins=pins, root_channels=root_channels, root_alignment=self.config.root_alignment,
-            stitching=self.config.stitching, **self._problem_options(pins, x_t.shape[1], positions),
+            stitching=stitching or self.config.stitching, blend_window=blend_window or self.config.blend_window,
+            junction_weight=self.config.junction_weight, junction_order=self.config.junction_order,
+            **self._problem_options(pins, x_t.shape[1], positions),
         )
 
     def _problem_options(self, pins, num_segments, positions) -> dict:
@@ -260,11 +257,13 @@ class TransitionGuidance(BaseGuidance):
             levels: StepLevels, prediction_type: str, overlap: int, root_channels: Sequence[int] = (),
             step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
             generator: torch.Generator | None = None, pins: Mapping[int, float] | None = None,
-            positions: torch.Tensor | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+            positions: torch.Tensor | None = None, stitching: str | None = None,
+            blend_window: str | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
         """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
 
         Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
-        anything. Returns the stitched native prediction, the step's problem and its record.
+        anything. ``stitching`` / ``blend_window`` replace the configured ones when given. Returns the stitched
+        native prediction, the step's problem and its record.
         """
         masks = self.required_predictions(x_t.shape[1], pins, positions)
         need_source, need_target = (m.to(x_t.device) for m in masks)
@@ -274,11 +273,11 @@ class TransitionGuidance(BaseGuidance):
         problem = self.build_problem(
             x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
             root_channels=root_channels, guidance_scale=s, alpha_bar=levels.alpha_bar, sigma=levels.sigma,
-            energy_scale=c_t, pins=pins, positions=positions,
+            energy_scale=c_t, pins=pins, positions=positions, stitching=stitching, blend_window=blend_window,
         )
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
                                              generator=generator, positions=positions)
-        prediction = problem.stitch(problem.mixed(w))  # P_k+1[:o] <- P_k[L-o:] (or both their mean)
+        prediction = problem.stitch(problem.mixed(w))  # copy: P_k+1[:o] <- P_k[L-o:]; else their windowed mean
         energy, overlap_cost, objective = problem.evaluate(w)
         # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
         record = StepRecord(w, energy.clamp_min(0), overlap_cost.clamp_min(0), objective, c_t, s, timestep,
@@ -289,8 +288,8 @@ class TransitionGuidance(BaseGuidance):
         """``(model_output, sample)`` for ``scheduler.step``: ``(P, x_t)`` for cfg, CFG++'s virtual state for cfg++."""
         if self.config.mixing == "cfg":
             return prediction, problem.x_t
-        return cfgpp_step_inputs(prediction, problem.uncond, problem.x_t, problem.prediction_type, problem.level,
-                                 problem.overlap)
+        uncond = stitch_overlaps(problem.uncond, problem.overlap, problem.stitching, problem.blend_window)
+        return cfgpp_step_inputs(prediction, uncond, problem.x_t, problem.prediction_type, problem.level)
 
     def check_scheduler(self, scheduler) -> None:
         """Refuse a scheduler the configured ``mixing`` cannot step (CFG++: DDIM and DDPM only)."""
@@ -459,9 +458,14 @@ class ControlEnergyGuidance(TransitionGuidance):
         enabled: diffusers' switch; a disabled guider keeps the initial weights.
         mixing: the update rule, ``"cfg"`` (default: the scheduler steps with P) or ``"cfg++"`` (x0 from P,
             re-noising with the unconditional eps; DDIM and DDPM only; see :mod:`dpa_guidance.cfgpp`).
-        stitching: how the mixed predictions agree on the overlaps: ``"copy"`` (default, EDGE's: segment k's
-            tail overwrites k+1's head) or ``"average"`` (both take their mean; overlap <= L/2). The states
-            and the noise are shared either way.
+        stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching`): ``"copy"``
+            (default, EDGE's and the paper's: segment k's tail overwrites k+1's head), ``"average"`` (their mean)
+            or ``"crossfade"`` (k's weight falls from 1 to 0 across the overlap: no jump where a segment's own
+            frames resume). The states and the noise are copied either way.
+        blend_window: the crossfade's ramp, ``"cosine"`` (default, raised cosine) or ``"linear"``.
+        junction_weight: weight of the junction cost (consecutive segments' x0 move alike across their overlap;
+            :class:`MixingProblem`); 0: none.
+        junction_order: 1 (velocity) or 2 (velocity and acceleration) in the junction cost.
     """
 
     @register_to_config
@@ -487,9 +491,12 @@ class ControlEnergyGuidance(TransitionGuidance):
         enabled: bool = True,
         mixing: str = "cfg",
         stitching: str = "copy",
+        blend_window: str = DEFAULT_BLEND_WINDOW,
+        junction_weight: float = 0.0,
+        junction_order: int = 1,
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                         mixing, stitching)
+                         mixing, stitching, blend_window, junction_weight, junction_order)
         _check_choice("solver", solver, SOLVERS)
         _check_choice("init", init, INITS)
         get_schedule(reference_schedule)
@@ -566,7 +573,8 @@ class ScheduleGuidance(TransitionGuidance):
         schedule: a name (``"linear"``, ``"sigmoid"``, ``"sine"``, ``"cosine"``) or a callable
             ``f(u: Tensor[K]) -> Tensor[K]`` (accepted at run time; such a guider cannot be saved).
         guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing,
-            stitching: as in :class:`ControlEnergyGuidance` (they only affect what is recorded, and the mix).
+            stitching, blend_window, junction_weight, junction_order: as in :class:`ControlEnergyGuidance` (they
+            only affect what is recorded, and the mix).
     """
 
     @register_to_config
@@ -583,9 +591,12 @@ class ScheduleGuidance(TransitionGuidance):
         enabled: bool = True,
         mixing: str = "cfg",
         stitching: str = "copy",
+        blend_window: str = DEFAULT_BLEND_WINDOW,
+        junction_weight: float = 0.0,
+        junction_order: int = 1,
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                         mixing, stitching)
+                         mixing, stitching, blend_window, junction_weight, junction_order)
         if isinstance(schedule, str) and schedule.startswith(CUSTOM_SCHEDULE_PREFIX):
             raise ValueError("a custom schedule cannot be restored from a config: pass the callable itself.")
         self._schedule: Callable = get_schedule(schedule)

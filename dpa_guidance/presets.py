@@ -8,16 +8,19 @@ from dataclasses import dataclass
 from diffusers import DDIMScheduler
 
 from .sampling import LongRangeSampler, ModelFn
+from .stitching import DEFAULT_BLEND_WINDOW
 
 
 @dataclass(frozen=True)
 class SamplingPreset:
-    """A configured sampler plus the ``sample()`` settings and guidance scale that go with it."""
+    """A configured sampler plus the ``sample()`` settings, guidance scale and stitching that go with it."""
 
     sampler: LongRangeSampler
     num_inference_steps: int
     eta: float
     guidance_scale: float | str
+    stitching: str = "copy"  # the guidance's stitching to use with it (`dpa_guidance.stitching`)
+    blend_window: str = DEFAULT_BLEND_WINDOW
 
 
 def edge_scheduler() -> DDIMScheduler:
@@ -29,13 +32,18 @@ def edge_scheduler() -> DDIMScheduler:
 
 
 def edge_preset(model_fn: ModelFn, segment_length: int = 150, root_channels: Sequence[int] = (4, 5, 6),
-                max_batch_size: int | None = None) -> SamplingPreset:
-    """EDGE's long-form sampling (Tseng et al. 2023).
+                max_batch_size: int | None = None, stitching: str = "crossfade",
+                blend_window: str = DEFAULT_BLEND_WINDOW) -> SamplingPreset:
+    """EDGE's long-form sampling (Tseng et al. 2023), with the predictions cross-faded on the overlaps.
 
     50 DDIM steps, eta 1, overlap L/2, eps re-derived from the clamped x0, guidance ``"edge_ramp"``;
     ``root_channels`` default to EDGE's feature layout ``[4 contacts | 3 root | 6D rotations]``.
+    ``stitching="copy"`` is EDGE's own (each window's head overwritten by the previous tail): it jolts where a
+    window's own frames resume; the default ``"crossfade"`` does not (`dpa_guidance.stitching`). Like the guidance
+    scale, the stitching is the preset's advice for the guidance: ``ScheduleGuidance(..., stitching=preset.stitching)``.
     """
     sampler = LongRangeSampler(model_fn, edge_scheduler(), prediction_type="sample", segment_length=segment_length,
                                overlap=segment_length // 2, root_channels=root_channels,
                                max_batch_size=max_batch_size, use_clipped_model_output=True)
-    return SamplingPreset(sampler=sampler, num_inference_steps=50, eta=1.0, guidance_scale="edge_ramp")
+    return SamplingPreset(sampler=sampler, num_inference_steps=50, eta=1.0, guidance_scale="edge_ramp",
+                          stitching=stitching, blend_window=blend_window)

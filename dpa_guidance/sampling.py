@@ -7,11 +7,11 @@ The denoiser contract, used everywhere in this package::
         cond: (N, *S) conditions stacked on dim 0 (class ids, embeddings, feature windows);
         returns the model's native prediction (eps, x0, v or flow velocity), shaped like x.
 
-Per step (DESIGN.md section 2): one model call on a batch holding every segment's unconditional,
+Per step (docs/method.md): one model call on a batch holding every segment's unconditional,
 source and target inputs; the guidance picks the weights; the mixed prediction is stitched
-(``P_k+1[:o] <- P_k[L-o:]``, or both their mean with the guider's ``stitching="average"``); every segment
-steps with the same stitched noise; the state overlaps are copied again (``x_k+1[:o] <- x_k[L-o:]``) after
-every step, the last included.
+(:mod:`dpa_guidance.stitching`: ``"copy"`` writes ``P_k+1[:o] <- P_k[L-o:]``, ``"average"`` and ``"crossfade"``
+give both segments a windowed mean); every segment steps with the same copied noise; the state overlaps are
+copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
 
 The segments travel from ``source`` to ``target``, or along a ``timeline`` of waypoints through more
 than two domains (:mod:`dpa_guidance.timeline`). The guidance's ``mixing`` picks the update: ``"cfg"``
@@ -30,9 +30,9 @@ import torch
 from tqdm.auto import tqdm, trange
 
 from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
-from .energy import stitch_overlaps
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, impose_known
+from .stitching import check_stitching, overlap_add, stitch_overlaps
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -66,27 +66,11 @@ class StreamedSegment:
 def assemble_segments(segments: torch.Tensor, overlap: int) -> torch.Tensor:
     """Overlap-add (B, K, L, *F) segments into (B, L + (K-1)(L-o), *F) with a linear cross-fade.
 
-    Each overlap is blended with weights ``(i + 1) / (o + 1)`` for the incoming segment; under hard
-    stitching the overlapping frames are identical, so the fade leaves them unchanged.
+    Each overlap is blended with weights ``(i + 1) / (o + 1)`` for the incoming segment
+    (`dpa_guidance.stitching.overlap_add`); sampled segments agree on their overlaps, so the fade leaves them
+    unchanged.
     """
-    B, K, L = segments.shape[:3]
-    if not 0 <= overlap < L:
-        raise ValueError(f"`overlap` must satisfy 0 <= overlap < segment length {L}, got {overlap}.")
-    hop = L - overlap
-    window = torch.ones(K, L, dtype=segments.dtype, device=segments.device)
-    if overlap > 0:
-        fade_in = torch.arange(1, overlap + 1, dtype=segments.dtype, device=segments.device) / (overlap + 1)
-        window[1:, :overlap] = fade_in
-        window[:-1, L - overlap :] = 1 - fade_in
-    total = L + (K - 1) * hop
-    trailing = segments.shape[3:]
-    out = segments.new_zeros((B, total) + trailing)
-    norm = segments.new_zeros(total)
-    for k in range(K):
-        w = window[k].reshape((L,) + (1,) * len(trailing))
-        out[:, k * hop : k * hop + L] += w * segments[:, k]
-        norm[k * hop : k * hop + L] += window[k]
-    return out / norm.reshape((total,) + (1,) * len(trailing))
+    return overlap_add(segments, overlap, "crossfade", "linear")
 
 
 def slice_windows(sequence: torch.Tensor, length: int, stride: int) -> torch.Tensor:
@@ -114,6 +98,9 @@ class LongRangeSampler:
         max_batch_size: split the model call (B * (3K - 2) segments) into chunks of this size.
         use_clipped_model_output: passed to schedulers that take it (EDGE re-derives eps from the
             clipped x0).
+        stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching.STITCHINGS`); None
+            (default) takes the guidance's ``stitching``. The state and the noise are always copied.
+        blend_window: the crossfade's ramp (`dpa_guidance.stitching.BLEND_WINDOWS`); None: the guidance's.
     """
 
     def __init__(
@@ -126,6 +113,8 @@ class LongRangeSampler:
         root_channels: Sequence[int] = (),
         max_batch_size: int | None = None,
         use_clipped_model_output: bool = False,
+        stitching: str | None = None,
+        blend_window: str | None = None,
     ) -> None:
         if not callable(model_fn):
             raise TypeError("`model_fn` must be callable as model_fn(x, t, cond).")
@@ -143,6 +132,8 @@ class LongRangeSampler:
         self.root_channels = tuple(int(c) for c in root_channels)
         self.max_batch_size = max_batch_size
         self.use_clipped_model_output = use_clipped_model_output
+        check_stitching(stitching or "copy", blend_window or "cosine")
+        self.stitching, self.blend_window = stitching, blend_window
 
     @torch.no_grad()
     def sample(
@@ -321,7 +312,7 @@ class LongRangeSampler:
                 x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
                 root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
                 previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
-                positions=positions,
+                positions=positions, stitching=self.stitching, blend_window=self.blend_window,
             )
             if noise_in_step:
                 step_kwargs["variance_noise"] = stitch_overlaps(_randn(x.shape, generator, x), self.overlap)

@@ -90,8 +90,9 @@ def test_average_stitching_gives_both_segments_the_mean_of_their_mixes():
         assert torch.equal(averaged[:, k, OV : L - OV], x[:, k, OV : L - OV])  # own frames untouched
     copied = stitch_overlaps(x, OV)
     assert torch.equal(copied[:, 1, :OV], x[:, 0, L - OV:]) and torch.equal(copied[:, 0], x[:, 0])
-    with pytest.raises(ValueError, match=r"overlap <= segment length / 2 \(6\), got 7"):
-        stitch_overlaps(x, 7, "average")
+    wide = stitch_overlaps(x, 7, "average")  # hop 5: global frame 10 is held by all three segments
+    torch.testing.assert_close(wide[:, 0, 10], (x[:, 0, 10] + x[:, 1, 5] + x[:, 2, 0]) / 3)
+    assert torch.equal(wide[:, 0, 10], wide[:, 1, 5]) and torch.equal(wide[:, 1, 5], wide[:, 2, 0])
     with pytest.raises(ValueError, match="`stitching` must be one of"):
         ScheduleGuidance("linear", stitching="blend")
     sched = scheduler()
@@ -104,8 +105,9 @@ def test_average_stitching_gives_both_segments_the_mean_of_their_mixes():
             assert torch.equal(a.segments[:, k + 1, :OV], a.segments[:, k, L - OV:])
         assert not torch.allclose(a.segments, b.segments)  # the option reaches the mix
     long = LongRangeSampler(model, sched, segment_length=L, overlap=7)
-    with pytest.raises(ValueError, match="overlap <= segment length / 2"):
-        run(long, ScheduleGuidance("linear", stitching="average"))
+    wide = run(long, ScheduleGuidance("linear", stitching="average"), eta=1.0)
+    for k in range(3):
+        assert torch.equal(wide.segments[:, k + 1, :7], wide.segments[:, k, L - 7:])
 
 
 def test_transition_moves_from_source_to_target_class():
