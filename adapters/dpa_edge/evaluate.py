@@ -19,6 +19,11 @@ and the same seeds, segments and stitching for every method. The protocol:
   probability at the start, target probability at the end, monotonicity within a tolerance, the 10%-90% rise
   length), the joint-velocity jump at segment seams as a percentile of the data's frame-to-frame
   distribution, and control energy, overlap cost and objective per denoising step.
+- Seam shape (`_seam_shape_scores`): FlowMDM's peak jerk ``pj`` and area under the jerk ``auj`` (Barquero et al.,
+  CVPR 2024; metres / frame^3, 30-frame windows (L if shorter) centred on the seams, AUJ against the level
+  ``config.jerk_level`` of the reference draw), the seam/interior ratio of the root-relative joint acceleration
+  ``seam_accel_ratio`` (median over sequences) and its profile ``accel_profile`` (the ``seams.png`` figure). The
+  Ground Truth row is measured at the pseudo-seam L // 2 of its windows, where the re-sliced windows hold the seams.
 
 Protocol options for diagnosis (`benchmarks/results/compare_held_target.md`): ``hold_target=2``
 (``--hold-target 2``) holds the target over the last two segments for every method, so the whole last window is
@@ -91,10 +96,18 @@ from dpa_edge.export import pad_to_smpl_24
 from dpa_edge.model import DanceDecoder
 from dpa_edge.protocol import (
     GRADUAL_FRACTION,
+    JERK_WINDOW,
+    SEAM_RADIUS,
+    acceleration_profile,
+    area_under_jerk,
     continuation_clips,
     gradualness,
     ground_truth_draws,
+    jerk_curve,
+    jerk_level,
+    peak_jerk,
     protocol_counts,
+    seam_acceleration_ratio,
     seam_frames,
     seam_metrics,
     share_matched_draw,
@@ -102,7 +115,7 @@ from dpa_edge.protocol import (
     transition_pairs,
     velocity_jumps,
 )
-from dpa_edge.report import EXTRA_ROWS, LABELS, format_table, plot_figures, write_json
+from dpa_edge.report import EXTRA_ROWS, LABELS, format_table, plot_figures, plot_seams, write_json
 from dpa_edge.representation import (
     FPS,
     ROOT_CHANNELS,
@@ -459,6 +472,7 @@ def _score_method(records: list[dict], normalizer: MinMaxNormalizer | None, clas
         **_transition_scores(positions, records, classifier, config),
         **seam_metrics(positions.numpy(), seams, gt["jumps"], FPS),
         **{f"pose_{k}": v for k, v in seam_metrics(_pose(positions.numpy()), seams, gt["pose_jumps"], FPS).items()},
+        **_seam_shape_scores(positions.numpy(), seams, gt["jerk"]),
         **_control_scores(records),
         **({"fine": _fine_scores(positions, records, fine_classifier, config)} if fine_classifier else {}),
     }
@@ -482,6 +496,23 @@ def _add_gradualness(results: dict) -> None:
             scores["fine"].update(gradualness(scores["fine"], linear["fine"]))
 
 
+def _seam_shape_scores(positions: np.ndarray, seams: Sequence[int], jerk: dict) -> dict:
+    """FlowMDM's PJ and AUJ at the seams, the root-relative seam/interior acceleration ratio and the profile.
+
+    ``pj`` and ``auj`` (metres / frame^3, `jerk_curve` in ``jerk["window"]``-frame windows centred on the seams,
+    AUJ against the data's level ``jerk["level"]``), ``seam_accel_ratio`` (the median over sequences of
+    `seam_acceleration_ratio`, radius `SEAM_RADIUS`), ``seam_accel_ratio_pooled`` (its seam mean over its interior
+    mean, both over all sequences) and ``accel_profile`` (`acceleration_profile`, m/s^2, entry t-1 is frame t; the
+    seam figure's line).
+    """
+    curve = jerk_curve(positions, seams, jerk["window"])
+    ratio = seam_acceleration_ratio(positions, seams, FPS, SEAM_RADIUS)
+    pooled = ratio["seam_accel"] / ratio["interior_accel"] if ratio["interior_accel"] > 0 else math.nan
+    return {"pj": peak_jerk(curve), "auj": area_under_jerk(curve, jerk["level"]),
+            "seam_accel_ratio": ratio["median"], "seam_accel_ratio_pooled": pooled,
+            "accel_profile": acceleration_profile(positions, FPS).tolist()}
+
+
 def _share_matched_scores(features: tuple[np.ndarray, ...], shares: dict, gt: dict, config: CompareConfig) -> dict:
     """FID_k and FID_m of clips' `_features` against a GT draw with the class mix `shares` (`share_matched_draw`)."""
     kinetic, geometric = features[:2]
@@ -493,7 +524,14 @@ def _share_matched_scores(features: tuple[np.ndarray, ...], shares: dict, gt: di
 
 def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfig,
                   classifier: MotionClassifier) -> dict:
-    """The reference and second GT draws, their features, the GT row and the data's velocity jumps."""
+    """The reference and second GT draws, their features, the GT row and the data's velocity jumps.
+
+    Also the data's jerk level (``jerk``: `jerk_level` of the reference draw, in `JERK_WINDOW` frames or the
+    window length L if shorter) and the GT row's seam scores (`_seam_shape_scores`) at the pseudo-seam o = L // 2
+    of its own windows: the re-sliced windows the methods' FIDs score (stride L - o) hold their seams exactly
+    there, so the real windows are measured at the seams' position in the windows they are compared with, in the
+    same window of frames. The level comes from the reference draw, disjoint from the GT row's windows.
+    """
     reference, second, info = ground_truth_draws(windows.labels.numpy(), windows.classes, cover, config.num_clips,
                                                  seed=config.seed, block=config.gt_block)
     positions = window_positions(windows).numpy()
@@ -503,8 +541,12 @@ def _ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfi
     row["clip_classes"] = clip_classes(classifier, positions[second])
     jumps = velocity_jumps(positions[reference], FPS)
     pose_jumps = velocity_jumps(_pose(positions[reference]), FPS)
+    length = positions.shape[1]
+    window = min(JERK_WINDOW, length)
+    jerk = {"level": jerk_level(positions[reference], window), "window": window, "pseudo_seam": length // 2}
+    row.update(_seam_shape_scores(positions[second], [length // 2], jerk))
     out = {"reference_features": (kinetic, geometric), "jumps": jumps, "pose_jumps": pose_jumps, "row": row,
-           "draw": info, "labels": windows.labels.numpy(), "classes": list(windows.classes)}
+           "draw": info, "labels": windows.labels.numpy(), "classes": list(windows.classes), "jerk": jerk}
     if config.share_matched:
         out["all_features"] = _features(positions, config)[:2]
         row.update(_share_matched_scores(second_features, row["clip_classes"], out, config))
@@ -556,6 +598,10 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
         "gradual_fraction": GRADUAL_FRACTION, "rise_levels": list(RISE_LEVELS), "min_rise": MIN_RISE,
         "num_processes": process_state().num_processes,
         "fine_instrument_frames": None if fine_classifier is None else fine_classifier.config.window,
+        "seam_frames": seam_frames(config.num_segments, length, length // 2), "jerk_level": gt["jerk"]["level"],
+        "jerk_window": gt["jerk"]["window"],
+        "jerk_units": "metres / frame^3 (FlowMDM's PJ and AUJ; the level from the reference draw)",
+        "gt_pseudo_seam": gt["jerk"]["pseudo_seam"], "seam_accel_radius": SEAM_RADIUS,
     }
 
 
@@ -653,6 +699,7 @@ def _row_ground_truth(context: _RowContext, names: Sequence[str]) -> tuple[dict,
     if set(cover) <= set(context.cover):
         return context.gt, f"the comparison's GT draw (held-out windows balanced over {', '.join(context.cover)})"
     own = _ground_truth(context.windows, cover, context.setup.config, context.classifier)
+    own["jerk"] = context.gt["jerk"]  # AUJ against the comparison's jerk level, the one the JSON reports
     return own, f"its own GT draw (held-out windows balanced over {', '.join(cover)})"
 
 
@@ -955,7 +1002,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json is not None:
         print(f"wrote {write_json(results, args.json)}")
     if args.plots is not None:
-        for path in plot_figures(results, args.plots):
+        for path in [*plot_figures(results, args.plots), plot_seams(results, args.plots)]:
             print(f"wrote {path}")
     return 0
 

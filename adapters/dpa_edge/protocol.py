@@ -18,12 +18,20 @@ from dpa_guidance.timeline import check_timeline_indices
 
 __all__ = [
     "GRADUAL_FRACTION",
+    "JERK_WINDOW",
     "MIN_TIMELINE",
+    "SEAM_RADIUS",
     "SOURCE_CLASS",
+    "acceleration_profile",
+    "area_under_jerk",
     "continuation_clips",
     "gradualness",
     "ground_truth_draws",
+    "jerk_curve",
+    "jerk_level",
+    "peak_jerk",
     "protocol_counts",
+    "seam_acceleration_ratio",
     "seam_frames",
     "seam_metrics",
     "share_matched_draw",
@@ -43,6 +51,10 @@ SHARE_MATCHED_SEED_OFFSET = 30_000_001
 """The share-matched GT draws (`share_matched_draw`) use a generator seeded ``seed + SHARE_MATCHED_SEED_OFFSET``."""
 CLIP_SEED_OFFSET = 20_000_003
 """The continuation row's clips are shuffled by a generator seeded ``seed + CLIP_SEED_OFFSET``."""
+JERK_WINDOW = 30
+"""Frames of the window centred on each boundary in which FlowMDM's transition jerk is measured (`jerk_curve`)."""
+SEAM_RADIUS = 2
+"""`seam_acceleration_ratio` counts the frames within this many frames of a seam as the seam's."""
 
 
 # pairs and counts
@@ -275,6 +287,160 @@ def seam_metrics(positions: np.ndarray, seams: Sequence[int], data_jumps: np.nda
         "seam_percentile_median": float(np.median(percentiles)),
         "seam_ratio": float(at_seams.mean() / interior_mean) if interior_mean else math.nan,
     }
+
+
+def _check_positions(positions: np.ndarray) -> np.ndarray:
+    """`positions` as float64 (S, T, J, 3), else a ValueError naming the shape."""
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 4 or positions.shape[-1] != 3:
+        raise ValueError(f"`positions` must be (sequences, frames, joints, 3), got shape {positions.shape}")
+    return positions
+
+
+def _frame_jerk(positions: np.ndarray) -> np.ndarray:
+    """FlowMDM's per-frame jerk (S, T-3): third difference along time, L1 over xyz, max over joints (m/frame^3).
+
+    Entry t is ``max_j |p[t+3] - 3 p[t+2] + 3 p[t+1] - p[t]|_1``, the jerk of frames t .. t+3.
+    """
+    return np.abs(np.diff(positions, n=3, axis=1)).sum(axis=-1).max(axis=-1)
+
+
+def jerk_curve(positions: np.ndarray, boundaries: Sequence[int], window: int = JERK_WINDOW) -> np.ndarray:
+    """FlowMDM's transition jerk curve (Barquero et al., CVPR 2024): the mean jerk around the boundaries.
+
+    The jerk of a frame is the third finite difference of the joint positions along time, not divided by the
+    frame time (metres / frame^3), its L1 norm over x, y, z, then the max over joints. For every boundary b the
+    window of `window` frames ``[b - window // 2, b + window - window // 2)`` is cut and the jerk computed inside
+    it only (``window - 3`` values: entry i is the jerk of frames ``s + i .. s + i + 3``, ``s = b - window // 2``;
+    a velocity kink at frame c, i.e. a non-zero ``p[c+1] - 2 p[c] + p[c-1]``, shows at entries c - 2 - s and
+    c - 1 - s). The curves of all boundaries of all sequences are averaged.
+
+    Args:
+        positions: (S, T, J, 3) joint positions in metres (global; the up axis does not matter).
+        boundaries: boundary frames b (e.g. `seam_frames`), the same for every sequence. Boundaries whose
+            window does not fit in ``[0, T)`` are skipped.
+        window: frames per window (>= 4).
+
+    Returns:
+        The mean curve, (window - 3,), metres / frame^3.
+
+    Raises:
+        ValueError: a bad shape or window, or no boundary's window fits in the sequence.
+    """
+    positions = _check_positions(positions)
+    window = int(window)
+    if window < 4:
+        raise ValueError(f"`window` must be >= 4 frames (a third difference needs 4), got {window}")
+    frames, before = positions.shape[1], window // 2
+    starts = [int(b) - before for b in boundaries if int(b) - before >= 0 and int(b) - before + window <= frames]
+    if not starts:
+        raise ValueError(f"no boundary's {window}-frame window [b - {before}, b + {window - before}) fits in the "
+                         f"{frames} frames of the sequences (boundaries {list(boundaries)})")
+    jerk = _frame_jerk(positions)
+    return np.stack([jerk[:, s : s + window - 3] for s in starts], axis=1).mean(axis=(0, 1))
+
+
+def _check_curve(curve: np.ndarray) -> np.ndarray:
+    """`curve` as a non-empty float64 vector, else a ValueError."""
+    curve = np.asarray(curve, dtype=np.float64)
+    if curve.ndim != 1 or curve.size == 0:
+        raise ValueError(f"`curve` must be a non-empty 1-D jerk curve (`jerk_curve`), got shape {curve.shape}")
+    return curve
+
+
+def peak_jerk(curve: np.ndarray) -> float:
+    """FlowMDM's peak jerk (PJ): the max of a mean jerk curve (`jerk_curve`), metres / frame^3."""
+    return float(_check_curve(curve).max())
+
+
+def area_under_jerk(curve: np.ndarray, level: float) -> float:
+    """FlowMDM's area under the jerk (AUJ): ``sum_i |curve[i] - level|`` over a mean jerk curve.
+
+    Args:
+        curve: a mean jerk curve (`jerk_curve`), metres / frame^3.
+        level: the real data's jerk level c (`jerk_level`), same units.
+
+    Returns:
+        The area in metres / frame^3 (times frames, as the sum runs over the curve's frames).
+    """
+    return float(np.abs(_check_curve(curve) - float(level)).sum())
+
+
+def jerk_level(positions: np.ndarray, window: int = JERK_WINDOW, stride: int | None = None) -> float:
+    """The jerk level c of real motion, which `area_under_jerk` measures the deviation from.
+
+    The mean value (over frames and windows) of the `jerk_curve` windows of `positions` at pseudo-boundaries
+    ``b = window // 2 + k stride`` (every b whose window fits), so that the AUJ of real data against its own
+    level is small. FlowMDM's published constants are for other data and frame rates and are not used: the level
+    is measured on the data at hand, at its frame rate.
+
+    Args:
+        positions: (S, T, J, 3) joint positions of real motion (metres), T >= window.
+        window: the window of `jerk_curve`.
+        stride: frames between pseudo-boundaries (default `window`: disjoint windows).
+
+    Returns:
+        c, metres / frame^3.
+    """
+    positions = _check_positions(positions)
+    stride = int(window) if stride is None else int(stride)
+    if stride < 1:
+        raise ValueError(f"`stride` must be >= 1, got {stride}")
+    boundaries = range(int(window) // 2, positions.shape[1] + 1, stride)
+    return float(jerk_curve(positions, boundaries, window).mean())
+
+
+def _root_relative_acceleration(positions: np.ndarray, fps: float) -> np.ndarray:
+    """Root-relative joint acceleration (S, T-2), m/s^2, mean over joints; entry t-1 is frame t."""
+    positions = _check_positions(positions)
+    return velocity_jumps(positions - positions[:, :, :1], fps)
+
+
+def seam_acceleration_ratio(positions: np.ndarray, seams: Sequence[int], fps: float,
+                            radius: int = SEAM_RADIUS) -> dict:
+    """Root-relative joint acceleration near the seams over that of the other frames, per sequence.
+
+    Positions are taken relative to each frame's root (joint 0); the acceleration of frame t is
+    ``|p[t+1] - 2 p[t] + p[t-1]| fps^2`` (norm over xyz, mean over joints; frames 1 .. T-2). The seam frames are
+    those within `radius` of a seam frame b (``|t - b| <= radius``), the others the interior.
+
+    Args:
+        positions: (S, T, J, 3) joint positions in metres.
+        seams: the seam frames b (`seam_frames`; pseudo-seams for real clips).
+        fps: the frame rate.
+        radius: frames on either side of b that count as the seam's.
+
+    Returns:
+        ``ratios`` (S,): seam mean / interior mean per sequence (NaN where the interior's is 0), ``median`` (of
+        the finite ratios; NaN if none), ``seam_accel`` and ``interior_accel`` (means over all sequences, m/s^2).
+
+    Raises:
+        ValueError: a negative radius, or no seam or no interior frame among frames 1 .. T-2.
+    """
+    if int(radius) < 0:
+        raise ValueError(f"`radius` must be >= 0, got {radius}")
+    acceleration = _root_relative_acceleration(positions, fps)
+    frames = np.arange(1, acceleration.shape[1] + 1)
+    near = np.zeros(len(frames), dtype=bool)
+    for b in seams:
+        near |= np.abs(frames - int(b)) <= int(radius)
+    if not near.any() or near.all():
+        raise ValueError(f"the seams {list(seams)} (radius {radius}) must cover some but not all of the frames "
+                         f"1 .. {len(frames)} that have an acceleration")
+    seam, interior = acceleration[:, near].mean(axis=1), acceleration[:, ~near].mean(axis=1)
+    ratios = np.divide(seam, interior, out=np.full(len(seam), math.nan), where=interior > 0)
+    finite = ratios[np.isfinite(ratios)]
+    return {"ratios": ratios, "median": float(np.median(finite)) if finite.size else math.nan,
+            "seam_accel": float(seam.mean()), "interior_accel": float(interior.mean())}
+
+
+def acceleration_profile(positions: np.ndarray, fps: float) -> np.ndarray:
+    """Mean root-relative joint acceleration per frame (m/s^2), over sequences and joints: (T-2,).
+
+    As in `seam_acceleration_ratio` (the root's own entry is 0 and counts in the mean over joints); entry t-1 is
+    frame t.
+    """
+    return _root_relative_acceleration(positions, fps).mean(axis=0)
 
 
 def gradualness(scores: dict, linear: dict) -> dict:

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EXTRA_ROWS", "LABELS", "format_table", "plot_figures", "write_json"]
+__all__ = ["EXTRA_ROWS", "LABELS", "format_table", "plot_figures", "plot_seam_profile", "plot_seams", "write_json"]
 
 LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
           "step": "Step (hard switch)",
@@ -24,7 +25,8 @@ _COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m"
             ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
             ("source_prob_start", "P_src(0)"), ("target_prob_end", "P_tgt(T)"), ("rise_frames", "rise"),
             ("rise_ratio", "rise/lin"), ("max_drop", "drop"), ("seam_percentile", "seam pct"),
-            ("seam_ratio", "seam/int"), ("energy_total", "energy"), ("fid_k_matched", "FID_k sm"),
+            ("seam_ratio", "seam/int"), ("pj", "PJ"), ("auj", "AUJ"), ("seam_accel_ratio", "seam/int acc"),
+            ("energy_total", "energy"), ("fid_k_matched", "FID_k sm"),
             ("fid_m_matched", "FID_m sm"))
 _FINE_COLUMNS = (("target_prob_end", "P_tgt(T) fine"), ("rise_frames", "rise fine"), ("rise_ratio", "rise/lin fine"),
                  ("max_drop", "drop fine"), ("gradual", "gradual fine"))
@@ -169,3 +171,63 @@ def _plot_curves(plt, methods: dict):
     axis.set(xlabel="frame (window centre)", ylabel="P(target class)", ylim=(-0.02, 1.02))
     axis.legend(fontsize=8)
     return figure
+
+
+def plot_seam_profile(profiles: dict[str, np.ndarray], seams: Sequence[int], fps: float, path: str | Path,
+                      reference: float | None = None, reference_label: str = "Ground Truth mean") -> Path:
+    """Mean joint acceleration along the sequence, one line per method, the seams dotted; saved as a PNG.
+
+    Args:
+        profiles: ``{label: (T-2,) profile}``, m/s^2 (`dpa_edge.protocol.acceleration_profile`: entry t-1 is
+            frame t); lines of different lengths are drawn over their own frames.
+        seams: the seam frames b (`dpa_edge.protocol.seam_frames`), drawn between frames b-1 and b.
+        fps: the frame rate (the time axis is frame / fps).
+        path: the PNG file to write (its folder is created).
+        reference: a level to draw as a horizontal dashed line (e.g. the real clips' mean), or None.
+        reference_label: its legend entry.
+
+    Returns:
+        The written path.
+    """
+    if not profiles:
+        raise ValueError("`profiles` is empty: give at least one method's acceleration profile")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure, axis = plt.subplots(figsize=(7, 3.5))
+    for label, profile in profiles.items():
+        profile = np.asarray(profile, dtype=np.float64).reshape(-1)
+        axis.plot(np.arange(1, len(profile) + 1) / fps, profile, label=label, linewidth=1.2)
+    for index, b in enumerate(seams):
+        axis.axvline((b - 0.5) / fps, color="grey", linestyle=":", linewidth=1.0, label="seam" if index == 0 else None)
+    if reference is not None and math.isfinite(reference):
+        axis.axhline(reference, color="black", linestyle="--", linewidth=0.8, label=reference_label)
+    axis.set(xlabel="time (s)", ylabel="mean joint acceleration (m/s^2)",
+             title="root-relative joint acceleration along the sequence")
+    axis.legend(fontsize=7)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(figure)
+    return path
+
+
+def plot_seams(results: dict, directory: str | Path) -> Path:
+    """`plot_seam_profile` of `compare`'s results: every method row's ``accel_profile``, written to ``seams.png``.
+
+    The Ground Truth row's windows are one segment long, so its profile is drawn as its mean (the dashed line).
+
+    Args:
+        results: what `compare` returned (rows with ``accel_profile``, ``config`` with ``seam_frames``, ``fps``).
+        directory: the folder of the figure.
+
+    Returns:
+        The written file.
+    """
+    profiles = {_title(m, s): np.asarray(s["accel_profile"]) for m, s in results["methods"].items()}
+    gt = results["ground_truth"].get("accel_profile")
+    config = results["config"]
+    return plot_seam_profile(profiles, config["seam_frames"], config["fps"], Path(directory) / "seams.png",
+                             reference=float(np.mean(gt)) if gt else None)
