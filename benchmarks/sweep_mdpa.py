@@ -23,7 +23,8 @@ import torch
 
 from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
-from dpa_guidance.energy import STITCHINGS
+from dpa_edge.sampling import DEFAULT_STITCHING
+from dpa_guidance.stitching import STITCHINGS
 
 SWEEP_SEED = 1_000_000
 BASELINES = ("linear", "sigmoid", "sine")
@@ -43,6 +44,11 @@ SETTINGS = {
     # Not in the recorded sweep (a later pilot): a prior toward the best heuristic's schedule.
     "prior=sine:0.3": {**BASE, "trust_region": None, "prior_weight": 0.3, "reference_schedule": "sine"},
     "prior=sine:3": {**BASE, "trust_region": None, "prior_weight": 3.0, "reference_schedule": "sine"},
+    # The evaluation's knobs, and the junction cost on top of them (the seamless issue).
+    "evaluation": dict(evaluate.DEFAULT_MDPA),
+    "junction=1": {**evaluate.DEFAULT_MDPA, "junction_weight": 1.0},
+    "junction=10": {**evaluate.DEFAULT_MDPA, "junction_weight": 10.0},
+    "junction=100": {**evaluate.DEFAULT_MDPA, "junction_weight": 100.0},
 }
 KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_prob_start", "target_prob_end",
         "rise_frames", "rise_frames_median", "rise_pairs", "per_pair", "max_drop", "monotone", "transition_rate",
@@ -58,7 +64,7 @@ def validation_inputs(model: Path | None, classifier: Path | None, threads: int)
 
 
 def _run(bundle, windows, classifier, num_clips: int, methods: tuple[str, ...], mdpa: dict,
-         stitching: str = "copy", guidance_scale: float = 2.0) -> dict:
+         stitching: str = DEFAULT_STITCHING, guidance_scale: float = 2.0) -> dict:
     config = evaluate.CompareConfig(num_clips=num_clips, seed=SWEEP_SEED, methods=methods, mdpa=mdpa,
                                     stitching=stitching, guidance_scale=guidance_scale)
     results = evaluate.compare(*bundle, windows, classifier, config)
@@ -71,7 +77,7 @@ def _relative_fid(scores: dict, baselines: dict) -> float:
     return 0.5 * (scores["fid_k"] / best["fid_k"] + scores["fid_m"] / best["fid_m"])
 
 
-def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitching: str = "copy",
+def sweep(bundle, windows, classifier, num_clips: int, names: list[str], stitching: str = DEFAULT_STITCHING,
           guidance_scale: float = 2.0) -> dict | None:
     """Every setting of `names` against the baselines, all at one `guidance_scale`; None on processes other than
     the main one."""
@@ -138,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
     parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
-    parser.add_argument("--stitching", choices=STITCHINGS, default="copy",
+    parser.add_argument("--stitching", choices=STITCHINGS, default=DEFAULT_STITCHING,
                         help="of every row (writes sweep_mdpa_average.* for 'average')")
     parser.add_argument("--guidance-scale", type=float, default=2.0,
                         help="one CFG weight for every row (EDGE's 2; other values write sweep_mdpa_g<value>.*)")

@@ -243,11 +243,20 @@ def test_assemble_motion_leaves_stitched_overlaps_unchanged():
 
 
 def test_frame_segments_follow_the_stitching(transition):
-    # L = 12, o = 6: frames 0-11 carry segment 0's mix, 12-17 segment 1's, 18-23 segment 2's
+    # L = 12, o = 6: under copy frames 0-11 carry segment 0's mix, 12-17 segment 1's, 18-23 segment 2's
+    import dataclasses
+
     segments = transition.frame_segments()
     np.testing.assert_array_equal(segments, [0] * 12 + [1] * 6 + [2] * 6)
     weights = transition.result.weights[-1, 0].numpy()
-    np.testing.assert_allclose(transition.frame_weights(), weights[segments], rtol=1e-6)
+    copied = dataclasses.replace(transition, stitching="copy")
+    np.testing.assert_allclose(copied.frame_weights(), weights[segments], rtol=1e-6)
+    # the default crossfade: each overlap blends the two segments' weights with the raised cosine
+    assert transition.stitching == "crossfade"
+    ramp = (1 - np.cos(np.pi * np.arange(1, 7) / 7)) / 2
+    expected = np.concatenate([np.full(6, weights[0]), (1 - ramp) * weights[0] + ramp * weights[1],
+                               (1 - ramp) * weights[1] + ramp * weights[2], np.full(6, weights[2])])
+    np.testing.assert_allclose(transition.frame_weights(), expected, rtol=1e-5, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------------------ rendering

@@ -125,7 +125,7 @@ from dpa_edge.representation import (
     num_joints_from_features,
     sampler_root_channels,
 )
-from dpa_edge.sampling import make_model_fn, null_condition
+from dpa_edge.sampling import DEFAULT_STITCHING, make_model_fn, null_condition
 from dpa_guidance import (
     ControlEnergyGuidance,
     KnownFrames,
@@ -204,8 +204,9 @@ class CompareConfig:
         continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
         share_matched: also score every row against a GT draw with the class mix the classifier reads in its
             windows (``fid_k_matched``, ``fid_m_matched``; `share_matched_draw`).
-        stitching: how every method's mixed predictions agree on the overlaps: ``"copy"`` (EDGE's, the
-            paper's: segment k's tail overwrites k+1's head) or ``"average"`` (both take their mean).
+        stitching: how every method's mixed predictions agree on the overlaps (`dpa_guidance.stitching`):
+            ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
+            segment k's tail overwrites k+1's head).
     """
 
     num_clips: int = 1000
@@ -230,7 +231,7 @@ class CompareConfig:
     continuation: bool = False
     hold_target: int = 1
     share_matched: bool = False
-    stitching: str = "copy"
+    stitching: str = DEFAULT_STITCHING
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -252,7 +253,7 @@ class CompareConfig:
                              f"between the source and the held target), got {self.hold_target}")
         if self.hold_target > 1 and (self.timeline is not None or self.continuation):
             raise ValueError("`hold_target` > 1 cannot be combined with the timeline or continuation rows")
-        optional = {"warm_start", "prior_weight", "reference_schedule", "energy_weight"}
+        optional = {"warm_start", "prior_weight", "reference_schedule", "energy_weight", "junction_weight"}
         extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - optional)
         if extra:
             raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ {', '.join(sorted(optional))}), got {extra}")
@@ -269,7 +270,7 @@ NOISE_SEED_OFFSET = 10_000_019
 
 
 def make_guidance(method: str, guidance_scale: float = 2.0, mdpa: dict | None = None,
-                  stitching: str = "copy") -> ControlEnergyGuidance | ScheduleGuidance:
+                  stitching: str = DEFAULT_STITCHING) -> ControlEnergyGuidance | ScheduleGuidance:
     """The guider of a method of `METHODS`, all with the same guidance scale.
 
     Args:
@@ -278,7 +279,7 @@ def make_guidance(method: str, guidance_scale: float = 2.0, mdpa: dict | None = 
         guidance_scale: the CFG weight.
         mdpa: M-DPA's knobs (default `DEFAULT_MDPA`); heuristics take its lam and energy_weighting so that
             their recorded objective is the same J.
-        stitching: ``"copy"`` or ``"average"``, the same for every method (`dpa_guidance.energy.STITCHINGS`).
+        stitching: `dpa_guidance.stitching.STITCHINGS`, the same for every method.
 
     Returns:
         The guider.
@@ -562,7 +563,7 @@ def _pose(positions: np.ndarray) -> np.ndarray:
 
 
 def _sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, config: CompareConfig) -> LongRangeSampler:
-    """EDGE's DDIM sampler for `model`: overlap L/2, hard stitching, eps re-derived from the clipped x0."""
+    """EDGE's DDIM sampler for `model`: overlap L/2, eps re-derived from the clipped x0 (stitching: the guidance's)."""
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
@@ -589,8 +590,8 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
         "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
         "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
         "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
-        "sampler": f"EDGE DDIM (cosine, clip x0, trailing), hard stitching ({config.stitching} of the overlapping "
-                   "predictions), linear cross-fade; same for all methods",
+        "sampler": f"EDGE DDIM (cosine, clip x0, trailing), predictions stitched by {config.stitching}, state and "
+                   "noise copied; same for all methods",
         "frame_time_seconds": 1 / _feature_fps(config), "fps": FPS, "kinetic_acceleration": "reference",
         "diversity": "all pairs" if config.diversity_pairs is None else f"{config.diversity_pairs} sampled pairs",
         "features": "FK joint positions, root-relative (frame 0), Y-up", "gt_split": "held out (test)",
@@ -913,9 +914,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "spaced: 0, K//2, K-1 for three), or with segments: everyday:0,martial:2,climb:4")
     parser.add_argument("--continuation", action="store_true",
                         help="add an M-DPA row continuing real held-out clips of the source class (first segment)")
-    parser.add_argument("--stitching", choices=STITCHINGS, default="copy",
-                        help="overlapping predictions: copy segment k's tail into k+1's head (default, EDGE's) or "
-                             "average both; the same for every method")
+    parser.add_argument("--stitching", choices=STITCHINGS, default=DEFAULT_STITCHING,
+                        help="how the overlapping predictions join, the same for every method (default %(default)s; "
+                             "copy: EDGE's, segment k's tail overwrites k+1's head)")
     parser.add_argument("--share-matched", action="store_true",
                         help="also give every row's FIDs against GT windows with the class mix of its own windows")
     return parser

@@ -1,11 +1,11 @@
-"""Motion files: NumPy archives, AIST++ / EDGE pickles, BVH for Blender, and GIF / MP4 videos.
+"""Motion files: NumPy archives, AIST++ / EDGE pickles, BVH for Blender, binary glTF, and GIF / MP4 videos.
 
 Every writer goes through `atomic_output`: the file is written under a temporary name in the target
 directory and renamed at the end, so a failed run never leaves a partial file behind.
 
 Frames: the motion is Z-up (EDGE's convention, the root rotation carrying the Y-up -> Z-up turn, the rest
-offsets Y-up). The pickle keeps that frame, as EDGE writes it; the BVH is turned back to Y-up, the frame
-BVH readers such as Blender's importer expect.
+offsets Y-up). The pickle keeps that frame, as EDGE writes it; the BVH and the glTF (`dpa_edge.gltf`) are
+turned back to Y-up, the frame BVH readers such as Blender's importer expect and the one glTF prescribes.
 """
 
 from __future__ import annotations
@@ -21,11 +21,13 @@ import numpy as np
 import torch
 
 from dpa_edge.assembly import AssembledMotion
+from dpa_edge.gltf import glb_bytes, gltf_document
 from dpa_edge.rotations import matrix_to_axis_angle
 from dpa_edge.skeleton import SMPL_24, Skeleton, forward_kinematics, skeleton_for_joints
 
 __all__ = [
     "BVH_ROTATION_ORDER",
+    "GLTF_EXTENSIONS",
     "MOTION_EXTENSIONS",
     "SUPPORTED_EXTENSIONS",
     "VIDEO_EXTENSIONS",
@@ -38,6 +40,7 @@ __all__ = [
     "pad_to_smpl_24",
     "smpl_pickle_arrays",
     "write_bvh",
+    "write_glb",
     "write_motion",
     "write_npz",
     "write_pkl",
@@ -47,7 +50,9 @@ __all__ = [
 
 MOTION_EXTENSIONS = (".npz", ".pkl", ".bvh")
 VIDEO_EXTENSIONS = (".gif", ".mp4")
-SUPPORTED_EXTENSIONS = MOTION_EXTENSIONS + VIDEO_EXTENSIONS
+GLTF_EXTENSIONS = (".glb",)
+"""A skinned, animated scene (`write_glb`); `write_motion` writes it too, the demo does not."""
+SUPPORTED_EXTENSIONS = MOTION_EXTENSIONS + VIDEO_EXTENSIONS + GLTF_EXTENSIONS
 
 BVH_ROTATION_ORDER = "ZXY"
 """Euler channel order of the BVH files: ``R = Rz @ Rx @ Ry`` (the channels' listed order, as CMU's files)."""
@@ -218,6 +223,14 @@ def _floats(values: Sequence[float]) -> str:
     return " ".join(f"{float(v):.6f}" for v in values)
 
 
+def _y_up(motion: AssembledMotion) -> tuple[torch.Tensor, torch.Tensor]:
+    """The motion's local rotations (T, J, 3, 3) and root (T, 3) in Y-up, float64: only the root is turned."""
+    rotations = motion.rotations.detach().cpu().to(torch.float64)
+    to_y_up = z_up_to_y_up_matrix()
+    local = torch.cat((to_y_up @ rotations[:, :1], rotations[:, 1:]), dim=1)
+    return local, motion.root.detach().cpu().to(torch.float64) @ to_y_up.T
+
+
 def bvh_text(motion: AssembledMotion, skeleton: Skeleton | None = None) -> str:
     """The motion as BVH text: SMPL hierarchy with its rest offsets, Y-up, metres, `BVH_ROTATION_ORDER` Eulers.
 
@@ -225,12 +238,8 @@ def bvh_text(motion: AssembledMotion, skeleton: Skeleton | None = None) -> str:
     are unchanged, so the BVH's joint positions are the motion's FK positions mapped (x, y, z) -> (x, z, -y).
     Angles are unwrapped over time, so players interpolate without 360-degree flips.
     """
-    rotations = motion.rotations.detach().cpu().to(torch.float64)
-    skeleton = skeleton_for_joints(rotations.shape[-3]) if skeleton is None else skeleton
-    to_y_up = z_up_to_y_up_matrix()
-    root_rotation = to_y_up @ rotations[:, :1]
-    local = torch.cat((root_rotation, rotations[:, 1:]), dim=1)
-    root = motion.root.detach().cpu().to(torch.float64) @ to_y_up.T
+    local, root = _y_up(motion)
+    skeleton = skeleton_for_joints(local.shape[-3]) if skeleton is None else skeleton
     angles = np.unwrap(matrix_to_euler(local).numpy(), axis=0)  # (T, J, 3) radians, order of BVH_ROTATION_ORDER
     angles = angles[:, bvh_joint_order(skeleton)]
     values = np.concatenate((root.numpy(), np.degrees(angles).reshape(len(angles), -1)), axis=1)
@@ -245,6 +254,21 @@ def write_bvh(path: str | Path, motion: AssembledMotion, skeleton: Skeleton | No
     text = bvh_text(motion, skeleton)
     with atomic_output(path) as temporary:
         temporary.write_text(text)
+    return Path(path)
+
+
+def write_glb(path: str | Path, motion: AssembledMotion, skeleton: Skeleton | None = None) -> Path:
+    """Save the motion as binary glTF 2.0: joint nodes, a skinned figure, one animation (`dpa_edge.gltf`).
+
+    As in the BVH, the Z-up root is turned back to Y-up and the other local rotations are kept, so the
+    joint nodes' world positions are the motion's FK positions mapped (x, y, z) -> (x, z, -y), in metres.
+    """
+    local, root = _y_up(motion)
+    skeleton = skeleton_for_joints(local.shape[-3]) if skeleton is None else skeleton
+    document, binary = gltf_document(local.numpy(), root.numpy(), motion.fps, skeleton, name=Path(path).stem)
+    data = glb_bytes(document, binary)
+    with atomic_output(path) as temporary:
+        temporary.write_bytes(data)
     return Path(path)
 
 
@@ -287,7 +311,7 @@ def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: float) -> P
 
 
 def write_motion(path: str | Path, motion: AssembledMotion, extras: Mapping[str, object] | None = None) -> Path:
-    """Save the motion as a ``.npz`` (with `extras`), ``.pkl`` or ``.bvh`` file, chosen by the extension."""
+    """Save the motion as a ``.npz`` (with `extras`), ``.pkl``, ``.bvh`` or ``.glb`` file, chosen by the extension."""
     extension = check_extension(path)
     if extension == ".npz":
         return write_npz(path, motion, extras)
@@ -295,4 +319,6 @@ def write_motion(path: str | Path, motion: AssembledMotion, extras: Mapping[str,
         return write_pkl(path, motion)
     if extension == ".bvh":
         return write_bvh(path, motion)
+    if extension == ".glb":
+        return write_glb(path, motion)
     raise ValueError(f"{str(path)!r} is a video: render it with `dpa_edge.render` and `write_video`")

@@ -21,6 +21,10 @@ from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 
+DEFAULT_STITCHING = "crossfade"
+"""How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
+raised cosine (`dpa_guidance.stitching`); ``"copy"`` is EDGE's own and jolts at every seam (docs/findings.md)."""
+
 __all__ = [
     "NULL_CLASS",
     "edge_sampling_preset",
@@ -92,6 +96,7 @@ def edge_sampling_preset(
     segment_length: int | None = None,
     max_batch_size: int | None = None,
     root_channels: Sequence[int] = ROOT_CHANNELS,
+    stitching: str = DEFAULT_STITCHING,
 ) -> SamplingPreset:
     """The core's EDGE preset (50 DDIM steps, eta 1, overlap L/2, ``"edge_ramp"``) driving `model`.
 
@@ -101,13 +106,14 @@ def edge_sampling_preset(
         max_batch_size: split each model call into chunks of this many segments.
         root_channels: root position channels for the overlap cost's alignment; give
             `dpa_edge.representation.sampler_root_channels(normalizer)` (none for a root-velocity model).
+        stitching: the preset's advice for the guidance's stitching (`DEFAULT_STITCHING`; ``"copy"``: EDGE's).
     """
     length = model.config.seq_len if segment_length is None else segment_length
     if not 1 <= length <= model.config.seq_len:
         raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
     model_fn = make_model_fn(model)
     return edge_preset(model_fn, segment_length=length, root_channels=tuple(root_channels),
-                       max_batch_size=max_batch_size)
+                       max_batch_size=max_batch_size, stitching=stitching)
 
 
 @torch.no_grad()
