@@ -30,7 +30,9 @@ _DIFFUSERS_PREDICTION_NAMES = {"flow_prediction": "flow"}
 def check_prediction_type(prediction_type: str) -> str:
     """Return ``prediction_type`` or raise a ValueError listing the supported ones."""
     if prediction_type not in PREDICTION_TYPES:
-        raise ValueError(f"`prediction_type` must be one of {PREDICTION_TYPES}, got {prediction_type!r}.")
+        alias = _DIFFUSERS_PREDICTION_NAMES.get(prediction_type)
+        hint = f" (diffusers' {prediction_type!r} is {alias!r} here)" if alias else ""
+        raise ValueError(f"`prediction_type` must be one of {PREDICTION_TYPES}, got {prediction_type!r}{hint}.")
     return prediction_type
 
 
@@ -165,9 +167,25 @@ def resolve_prediction_type(scheduler, prediction_type: str | None = None) -> st
     check_prediction_type(prediction_type)
     if prediction_type != expected:
         raise ValueError(f"`prediction_type={prediction_type!r}` disagrees with {type(scheduler).__name__}, "
-                         f"which expects {expected!r}; configure the scheduler with the model's prediction type "
-                         f"(one of {PREDICTION_TYPES}).")
+                         f"which expects {expected!r}; {_prediction_type_advice(scheduler, prediction_type)}.")
     return prediction_type
+
+
+def _prediction_type_advice(scheduler, prediction_type: str) -> str:
+    """How to get a supported scheduler that steps a ``prediction_type`` model (diffusers' names in the advice)."""
+    name = type(scheduler).__name__
+    if prediction_type == "flow":
+        dpm = (f"{name}.from_config(scheduler.config, prediction_type='flow_prediction', use_flow_sigmas=True)"
+               if isinstance(scheduler, DPMSolverMultistepScheduler)
+               else "DPMSolverMultistepScheduler(prediction_type='flow_prediction', use_flow_sigmas=True)")
+        return f"a flow-velocity model needs a flow-matching scheduler: FlowMatchEulerDiscreteScheduler() or {dpm}"
+    if isinstance(scheduler, FlowMatchEulerDiscreteScheduler):
+        return (f"{name} steps flow-velocity models only ('flow', v = eps - x0) and has no prediction type to "
+                f"configure; for a model predicting {prediction_type!r} use DDIMScheduler, DDPMScheduler or "
+                f"DPMSolverMultistepScheduler with prediction_type={prediction_type!r}")
+    flow_off = ", use_flow_sigmas=False" if isinstance(scheduler, DPMSolverMultistepScheduler) else ""
+    return (f"configure the scheduler with the model's prediction type: "
+            f"{name}.from_config(scheduler.config, prediction_type={prediction_type!r}{flow_off})")
 
 
 def is_stochastic(scheduler, eta: float = 0.0) -> bool:

@@ -21,10 +21,15 @@ and round-trips through ``save_pretrained`` / ``from_pretrained``. They run in t
           batches = guider.prepare_inputs({"class_labels": (source, target, null)})
           for batch in batches:                                             # source, target, uncond
               guider.prepare_models(model)
-              batch.noise_pred = model_fn(x, t, batch.class_labels)         # (B, K, L, *F)
+              batch.noise_pred = denoise_segments(x, t, batch.class_labels)  # (B, K, L, *F)
               guider.cleanup_models(model)
           out = guider(batches)                                             # stitched mixed prediction
           x = guider.stitch(scheduler.step(out.pred, t, out.sample).prev_sample)  # hard state constraint
+
+  ``denoise_segments`` is the loop's own callable (examples/diffusers_guider.py): it takes the whole latents
+  (B, K, L, *F) and one condition, and returns the native prediction shaped like them, reshaping for the
+  network itself. It is not the sampler's ``model_fn(x, t, cond)`` (:mod:`dpa_guidance.sampling`), which gets
+  flattened segments (N, L, *F) with one condition per row; the guider never calls either.
 
   ``out.sample`` is the state to step from: ``x`` itself with ``mixing="cfg"`` (so ``scheduler.step(pred,
   t, x)`` stays right), CFG++'s virtual state with ``mixing="cfg++"`` (:mod:`dpa_guidance.cfgpp`).

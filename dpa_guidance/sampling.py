@@ -5,7 +5,15 @@ The denoiser contract, used everywhere in this package::
     model_fn(x, t, cond) -> prediction
         x: (N, L, *F) noisy segments; t: (N,) timesteps in the scheduler's dtype;
         cond: (N, *S) conditions stacked on dim 0 (class ids, embeddings, feature windows);
-        returns the model's native prediction (eps, x0, v or flow velocity), shaped like x.
+        returns the model's native prediction (eps, x0, v or flow velocity), shaped like x: a tensor, an
+        output object with a ``.sample`` tensor (diffusers' ``UNet2DOutput``, ``Transformer2DModelOutput``)
+        or a tuple whose first element is it (diffusers' ``return_dict=False``); anything else is a TypeError.
+
+N is ``B * (number of segment predictions)`` of one step, batch-major; ``max_batch_size`` splits it. Conditions
+are tensors (a Python int is a class id, ``torch.tensor(3)``; floats, strings and None are refused): shared by
+the batch, with a leading K axis per segment, or with ``per_sample=True`` a leading batch axis first, so that
+every batch element travels between its own source and target (:mod:`dpa_guidance.timeline`). The guider loop of
+:mod:`dpa_guidance.guidance` calls the user's own ``denoise_segments`` on whole (B, K, L, *F) latents instead.
 
 Per step (docs/method.md): one model call on a batch holding every segment's unconditional,
 source and target inputs; the guidance picks the weights; the mixed prediction is stitched
@@ -25,6 +33,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm, trange
@@ -35,7 +44,7 @@ from .known import KnownFrames, impose_known
 from .stitching import check_stitching, overlap_add, stitch_overlaps
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
-ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]  # a tensor, an output with .sample or a tuple
 
 
 @dataclass
@@ -143,7 +152,7 @@ class LongRangeSampler:
         null: torch.Tensor | None = None,
         num_segments: int | None = None,
         batch_size: int = 1,
-        feature_dim: int | Sequence[int] = (),
+        feature_dim: int | Sequence[int] | None = None,
         guidance: TransitionGuidance | None = None,
         num_inference_steps: int = 50,
         eta: float = 0.0,
@@ -156,16 +165,19 @@ class LongRangeSampler:
         dtype: torch.dtype = torch.float32,
         timeline: Sequence[Waypoint] | None = None,
         known: KnownFrames | None = None,
+        per_sample: bool = False,
     ) -> SampleResult:
         """Run the reverse process and return the segments, the long sequence and per-step records.
 
         Args:
-            source: the source condition (first segment); a leading K axis gives each segment its own.
+            source: the source condition (first segment), a tensor (a class id ``torch.tensor(3)``, an int is
+                taken as one; an embedding; a feature window); a leading K axis gives each segment its own.
             target: the target condition (last segment), same layout.
             null: the unconditional condition, same layout (required).
             num_segments: K >= 2 (required).
             batch_size: B.
-            feature_dim: trailing feature shape F (an int or a tuple).
+            feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()`` for scalar frames);
+                required unless ``latents`` are given, whose trailing shape it then is.
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
             num_inference_steps: denoising steps (>= 1).
             eta: DDIM noise (0 deterministic, 1 ancestral as EDGE); schedulers without eta ignore it.
@@ -185,16 +197,22 @@ class LongRangeSampler:
                 *F), mask (K, L)), e.g. ``KnownFrames.from_sequence(clip, K, L, o)`` for the first frames of the
                 sequence: after every step they are replaced by the values noised to the next level, and
                 ``result.segments`` holds them exactly (RePaint; :mod:`dpa_guidance.known`). None: nothing known.
+            per_sample: every condition (``null`` included) has a leading batch axis of B, or 1 to share it, before
+                the optional K axis: batch element b travels from ``source[b]`` to ``target[b]`` (or along the
+                timeline's conditions ``[b]``; the waypoints' segment indices are shared). E.g. ``source=torch.
+                tensor([0, 2]), target=torch.tensor([1, 1]), null=torch.tensor([-1]), batch_size=2``. Default
+                False: conditions are shared by the batch (a (B,) condition is a feature shape, not a batch).
         """
         guidance = _check_guidance(guidance, self.scheduler)
         K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
-        shape = (B, K, self.segment_length) + _feature_shape(feature_dim)
+        shape = (B, K, self.segment_length) + _feature_shape(feature_dim, latents)
         if known is not None:
             if not isinstance(known, KnownFrames):
                 raise TypeError(f"`known` must be a KnownFrames (values, mask), got {type(known).__name__}.")
             known.check(shape, self.overlap)
         x = self._initial_state(shape, latents, generator, device, dtype)
-        conds = segment_conditions(null, K, source, target, timeline, per_segment, x.device)
+        conds = segment_conditions(null, K, source, target, timeline, per_segment, x.device,
+                                   batch_size=B if per_sample else None)
         return self._denoise(x, conds, guidance, N, eta, generator, known=known, callback=callback,
                              progress=progress)
 
@@ -207,7 +225,7 @@ class LongRangeSampler:
         window_segments: int = 4,
         commit_segments: int = 1,
         batch_size: int = 1,
-        feature_dim: int | Sequence[int] = (),
+        feature_dim: int | Sequence[int] | None = None,
         guidance: TransitionGuidance | None = None,
         num_inference_steps: int = 50,
         eta: float = 0.0,
@@ -217,6 +235,7 @@ class LongRangeSampler:
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float32,
         timeline: Sequence[Waypoint] | None = None,
+        per_sample: bool = False,
     ) -> Iterator[StreamedSegment]:
         """Generate an open-ended sequence window by window, yielding every segment as soon as it is final.
 
@@ -244,7 +263,7 @@ class LongRangeSampler:
             commit_segments: C, segments committed per window, ``1 <= C <= W - 1`` (default 1: each
                 window looks W - 1 segments ahead; the cost per segment is W / C windows' segments).
             batch_size: B.
-            feature_dim: trailing feature shape F.
+            feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()``; required).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
             num_inference_steps: denoising steps of every window (>= 1).
             eta: DDIM noise, as in :meth:`sample`.
@@ -254,6 +273,7 @@ class LongRangeSampler:
             device: where the state lives (default CPU).
             dtype: the state's dtype.
             timeline: waypoints over the whole sequence instead of ``source`` and ``target``, as in :meth:`sample`.
+            per_sample: conditions with a leading batch axis, one transition per batch element, as in :meth:`sample`.
 
         Yields:
             :class:`StreamedSegment` for segments 0, 1, ..., K - 1 in order.
@@ -267,8 +287,9 @@ class LongRangeSampler:
             raise ValueError(f"`commit_segments` must satisfy 1 <= commit_segments <= window_segments - 1 = {W - 1}, "
                              f"got {commit_segments}.")
         like = torch.empty(0, device=device, dtype=dtype)
-        conds = segment_conditions(null, K, source, target, timeline, per_segment, like.device)
         features = _feature_shape(feature_dim)
+        conds = segment_conditions(null, K, source, target, timeline, per_segment, like.device,
+                                   batch_size=B if per_sample else None)
         return self._stream(conds, K, W, C, (B,) + features, guidance, N, eta, generator, like, progress)
 
     # ---------------------------------------------------------------------------------- internals
@@ -307,7 +328,7 @@ class LongRangeSampler:
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
             levels = scheduler_levels(self.scheduler, i, eta)
-            U, A, T = self._predict(x, t, (conds.null, conds.source, conds.target), need_source, need_target, i)
+            U, A, T = self._predict(x, t, conds, need_source, need_target, i)
             prediction, problem, record = guidance.mix(
                 x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
                 root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
@@ -355,15 +376,16 @@ class LongRangeSampler:
             kwargs["generator"] = generator  # the state constraint alone keeps the overlaps
         return kwargs, noise_in_step
 
-    def _predict(self, x, t, conds, need_source, need_target, step):
+    def _predict(self, x, t, conds: SegmentConditions, need_source, need_target, step):
         """One model call (chunked by ``max_batch_size``) -> U, A, B predictions, each (B, K, L, *F)."""
         B, K = x.shape[:2]
-        null_c, source_c, target_c = conds
-        parts = [(torch.ones(K, dtype=torch.bool, device=x.device), null_c),
-                 (need_source, source_c), (need_target, target_c)]
+        parts = [(torch.ones(K, dtype=torch.bool, device=x.device), conds.null),
+                 (need_source, conds.source), (need_target, conds.target)]
         xs = [x[:, mask].flatten(0, 1) for mask, _ in parts]
-        cs = [c[mask].unsqueeze(0).expand((B,) + c[mask].shape).flatten(0, 1) for mask, c in parts]
-        out = self._call_model(torch.cat(xs), t, torch.cat(cs), step)
+        cs = [_model_conditions(c, mask, B, conds.per_sample) for mask, c in parts]
+        cond = torch.cat(cs)
+        suspect = not conds.per_sample and B > 1 and cond.dim() > 1 and cond.shape[1] == B
+        out = self._call_model(torch.cat(xs), t, cond, step, suspect_batch_axis=suspect)
         U, src, tgt = torch.split(out, [len(v) for v in xs])
         U = U.reshape(x.shape)
         A, T = torch.zeros_like(U), torch.zeros_like(U)  # unneeded entries: filled by guidance.mix
@@ -371,11 +393,12 @@ class LongRangeSampler:
         T[:, need_target] = tgt.reshape((B, -1) + x.shape[2:])
         return U, A, T
 
-    def _call_model(self, x, t, cond, step) -> torch.Tensor:
+    def _call_model(self, x, t, cond, step, suspect_batch_axis=False) -> torch.Tensor:
         n = x.shape[0]
         chunk = self.max_batch_size or n
         ts = t.expand(n)
-        outs = [self.model_fn(x[i : i + chunk], ts[i : i + chunk], cond[i : i + chunk]) for i in range(0, n, chunk)]
+        outs = [self._call_chunk(x[i : i + chunk], ts[i : i + chunk], cond[i : i + chunk], suspect_batch_axis)
+                for i in range(0, n, chunk)]
         out = torch.cat(outs) if len(outs) > 1 else outs[0]
         if out.shape != x.shape:
             raise ValueError(f"model_fn must return a prediction shaped like x {tuple(x.shape)}, "
@@ -383,6 +406,44 @@ class LongRangeSampler:
         if not torch.isfinite(out).all():
             raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
         return out.to(x.dtype)
+
+    def _call_chunk(self, x, t, cond, suspect_batch_axis) -> torch.Tensor:
+        """``model_fn`` on one chunk, its output read by :func:`_as_prediction`; its errors get a note of the shapes."""
+        try:
+            out = self.model_fn(x, t, cond)
+        except Exception as error:
+            hint = ("; if cond's second axis holds one condition per batch element, pass per_sample=True (without "
+                    "it a (B,) condition is one condition of shape (B,), shared by the batch)"
+                    if suspect_batch_axis else "")
+            error.add_note(f"in model_fn(x, t, cond) with x {tuple(x.shape)} (N, L, *F), t {tuple(t.shape)}, "
+                           f"cond {tuple(cond.shape)} (N, *S){hint}.")
+            raise
+        return _as_prediction(out)
+
+
+def _model_conditions(c: torch.Tensor, mask: torch.Tensor, batch_size: int, per_sample: bool) -> torch.Tensor:
+    """The conditions of the ``mask``-ed segments of every batch element, (B * K_mask, *S), batch-major like x."""
+    if per_sample:  # (B, K, *S)
+        return c[:, mask].flatten(0, 1)
+    return c[mask].unsqueeze(0).expand((batch_size,) + c[mask].shape).flatten(0, 1)
+
+
+def _as_prediction(out) -> torch.Tensor:
+    """A ``model_fn`` return as the prediction: a tensor, an output's ``.sample`` or a tuple's first element."""
+    if isinstance(out, torch.Tensor):
+        return out
+    sample = getattr(out, "sample", None)
+    if isinstance(sample, torch.Tensor):
+        return sample
+    if isinstance(out, (tuple, list)) and out and isinstance(out[0], torch.Tensor):
+        return out[0]
+    if isinstance(out, (tuple, list)):
+        got = f"a {type(out).__name__} of ({', '.join(type(v).__name__ for v in out)})"
+    else:
+        got = f"a {type(out).__name__}" + (" with a non-tensor `.sample`" if sample is not None else "")
+    raise TypeError("model_fn must return the prediction shaped like x (N, L, *F) as a tensor, an output with a "
+                    "`.sample` tensor (diffusers' UNet2DOutput) or a tuple whose first element is that tensor "
+                    f"(return_dict=False); got {got}.")
 
 
 def _check_guidance(guidance: TransitionGuidance | None, scheduler) -> TransitionGuidance:
@@ -411,7 +472,14 @@ def _check_counts(null, num_segments, batch_size, num_inference_steps, eta) -> t
     return K, B, N
 
 
-def _feature_shape(feature_dim) -> tuple[int, ...]:
+def _feature_shape(feature_dim, latents: torch.Tensor | None = None) -> tuple[int, ...]:
+    """The trailing feature shape F: ``feature_dim`` checked, or the latents' ``shape[3:]`` when it is None."""
+    if feature_dim is None:
+        if latents is None:
+            raise ValueError("`feature_dim` is required: the trailing feature shape F of a frame (an int, a tuple, "
+                             "or () for scalar frames), e.g. feature_dim=D for segments (L, D); sample() infers "
+                             "it from `latents` (B, K, L, *F) when they are given.")
+        return tuple(latents.shape[3:])
     shape = (int(feature_dim),) if isinstance(feature_dim, int) else tuple(int(d) for d in feature_dim)
     if any(d < 1 for d in shape):
         raise ValueError(f"`feature_dim` entries must be >= 1, got {feature_dim}.")

@@ -11,6 +11,12 @@ so that every waypoint segment is exactly its waypoint's condition. The pinned s
 segments into intervals; initial weights and heuristic schedules run from 0 to 1 within each interval
 (:func:`segment_positions`). Two waypoints at 0 and K - 1 are the plain source/target transition
 (``DEFAULT_PINS``).
+
+Conditions are tensors (:func:`as_condition`): a class id ``torch.tensor(3)`` (a Python int is taken as one), an
+embedding ``(E,)``, a feature window ``(L, C)``; a leading K axis gives each segment its own (``per_segment``).
+Per-sample conditions (``batch_size`` set, the sampler's ``per_sample=True``) put a batch axis of B (or 1, shared)
+before all of that, so that batch element b travels between its own conditions; the pins and the timeline's
+segment indices are shared by the batch.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .energy import DEFAULT_PINS, normalize_pins
@@ -28,12 +35,16 @@ Waypoint = tuple[torch.Tensor, int]
 
 @dataclass(frozen=True)
 class SegmentConditions:
-    """The conditions of each segment's three predictions, each (K, *S), and the pins of the weights."""
+    """The conditions of each segment's three predictions, each (K, *S), and the pins of the weights.
+
+    With ``per_sample`` the conditions are (B, K, *S): batch element b's own (:func:`segment_conditions`).
+    """
 
     null: torch.Tensor
     source: torch.Tensor
     target: torch.Tensor
     pins: dict[int, float]
+    per_sample: bool = False
 
 
 def check_timeline_indices(indices: Sequence[int], num_segments: int) -> tuple[int, ...]:
@@ -108,12 +119,14 @@ def window_conditions(conds: SegmentConditions, start: int, size: int) -> Segmen
     the guidance the window's slice of the global :func:`segment_positions` as ``positions``, so that its
     initial weights and schedules follow the global layout.
     """
-    K = conds.null.shape[0]
+    axis = 1 if conds.per_sample else 0  # the K axis
+    K = conds.null.shape[axis]
     if not (0 <= int(start) and 1 <= int(size) and int(start) + int(size) <= K):
         raise ValueError(f"a window of {size} segments from segment {start} must lie within the {K} segments.")
     window = slice(int(start), int(start) + int(size))
+    index = (slice(None),) * axis + (window,)
     pins = {k - window.start: w for k, w in conds.pins.items() if window.start <= k < window.stop}
-    return SegmentConditions(conds.null[window], conds.source[window], conds.target[window], pins)
+    return SegmentConditions(conds.null[index], conds.source[index], conds.target[index], pins, conds.per_sample)
 
 
 def segment_conditions(
@@ -124,6 +137,7 @@ def segment_conditions(
     timeline: Sequence[Waypoint] | None = None,
     per_segment: bool | None = None,
     device: torch.device | str | None = None,
+    batch_size: int | None = None,
 ) -> SegmentConditions:
     """Per-segment conditions and pins from ``source``/``target`` or from a ``timeline`` (not both).
 
@@ -136,50 +150,93 @@ def segment_conditions(
             layout of ``null``.
         per_segment: whether conditions carry a leading K axis; None infers it (see :func:`stack_conditions`).
         device: where the conditions go.
+        batch_size: per-sample conditions: every condition (``null`` included) has a leading batch axis of this
+            size B, or 1 to share it (``null[None]``), before the K axis; None (default): shared by the batch.
 
     Returns:
-        :class:`SegmentConditions` with (K, *S) null, source and target conditions and normalised pins.
+        :class:`SegmentConditions` with (K, *S) null, source and target conditions and normalised pins,
+        (B, K, *S) and ``per_sample=True`` with ``batch_size``.
     """
     K = int(num_segments)
+    per_sample = batch_size is not None
     if timeline is None:
         if source is None or target is None:
             raise ValueError("pass `source` and `target`, or a `timeline` of (condition, segment_index) waypoints.")
-        conds = stack_conditions({"null": null, "source": source, "target": target}, K, per_segment, device)
-        return SegmentConditions(*conds, pins=normalize_pins(DEFAULT_PINS, K))
+        named = {"null": null, "source": source, "target": target}
+        conds = stack_conditions(named, K, per_segment, device, batch_size)
+        return SegmentConditions(*conds, pins=normalize_pins(DEFAULT_PINS, K), per_sample=per_sample)
     if source is not None or target is not None:
         raise ValueError("`timeline` replaces `source` and `target`: pass either the pair or the timeline, not both.")
     conditions, indices = _split_timeline(timeline)
     intervals = segment_intervals(indices, K)
     named = {"null": null, **{f"timeline[{j}]": c for j, c in enumerate(conditions)}}
-    null_c, *waypoints = stack_conditions(named, K, per_segment, device)
-    waypoints = torch.stack(waypoints)  # (J, K, *S)
+    null_c, *waypoints = stack_conditions(named, K, per_segment, device, batch_size)
+    waypoints = torch.stack(waypoints)  # (J, K, *S), per sample (J, B, K, *S)
+    if per_sample:
+        waypoints = waypoints.transpose(1, 2)  # (J, K, B, *S)
     j, k = intervals.to(waypoints.device), torch.arange(K, device=waypoints.device)
-    return SegmentConditions(null_c, waypoints[j, k], waypoints[j + 1, k], pins=timeline_pins(indices, K))
+    source_c, target_c = waypoints[j, k], waypoints[j + 1, k]
+    if per_sample:
+        source_c, target_c = source_c.transpose(0, 1), target_c.transpose(0, 1)  # (B, K, *S)
+    return SegmentConditions(null_c, source_c, target_c, pins=timeline_pins(indices, K), per_sample=per_sample)
+
+
+def as_condition(value, name: str, device: torch.device | str | None = None) -> torch.Tensor:
+    """A condition as a tensor on ``device``: tensors (and NumPy arrays) as given, an int as a 0-d long class id.
+
+    Python floats, strings, bools, lists, None and other objects are refused with a TypeError naming ``name``:
+    a float may be a class id or an embedding entry, so only a tensor says which.
+    """
+    if isinstance(value, (torch.Tensor, np.ndarray)):
+        return torch.as_tensor(value, device=device)
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return torch.tensor(int(value), dtype=torch.long, device=device)
+    got = "None" if value is None else f"{type(value).__name__} {value!r}"[:80]
+    raise TypeError(f"`{name}` must be a tensor: a class id as torch.tensor(3) (or the int 3), an embedding as a "
+                    f"float tensor (E,), a feature window (L, C), or per-segment conditions with a leading K axis "
+                    f"(torch.tensor([0, 0, 2]) for K=3); got {got}.")
 
 
 def stack_conditions(conds: Mapping[str, torch.Tensor], num_segments: int, per_segment: bool | None,
-                     device) -> list[torch.Tensor]:
+                     device, batch_size: int | None = None) -> list[torch.Tensor]:
     """Each named condition as (K, *S): shared ones are repeated, per-segment ones (leading K axis) kept.
 
     With ``per_segment=None`` a condition counts as per-segment when it has one more dimension than the
-    smallest of them and that dimension is K.
+    smallest of them and that dimension is K. With ``batch_size`` B every condition is per sample: its leading
+    batch axis of B (or 1, repeated) is kept in front, the rest is read as above, and the result is (B, K, *S).
+    Conditions go through :func:`as_condition`.
     """
-    tensors = {name: torch.as_tensor(c, device=device) for name, c in conds.items()}
-    min_dim = min(c.dim() for c in tensors.values())
+    tensors = {name: as_condition(c, name, device) for name, c in conds.items()}
+    lead = 0 if batch_size is None else 1
+    if batch_size is not None:
+        tensors = {name: _batch_axis(c, name, int(batch_size)) for name, c in tensors.items()}
+    min_dim = min(c.dim() for c in tensors.values()) - lead
     out = []
     for name, c in tensors.items():
-        segmented = per_segment if per_segment is not None else (c.dim() == min_dim + 1 and c.shape[0] == num_segments)
+        inner = c.shape[lead:]  # the condition of one sample
+        segmented = per_segment if per_segment is not None else (len(inner) == min_dim + 1 and inner[0] == num_segments)
         if segmented:
-            if c.dim() == 0 or c.shape[0] != num_segments:
-                raise ValueError(f"per-segment `{name}` must have a leading axis of {num_segments} segments, "
+            if len(inner) == 0 or inner[0] != num_segments:
+                where = "a leading axis" if lead == 0 else "an axis after the batch axis"
+                raise ValueError(f"per-segment `{name}` must have {where} of {num_segments} segments, "
                                  f"got shape {tuple(c.shape)}.")
             out.append(c)
         else:
-            out.append(c.unsqueeze(0).expand((num_segments,) + c.shape))
-    base = {tuple(c.shape[1:]) for c in out}
+            out.append(c.unsqueeze(lead).expand(c.shape[:lead] + (num_segments,) + inner))
+    base = {tuple(c.shape[lead + 1:]) for c in out}
     if len(base) != 1:
-        raise ValueError(f"the conditions ({', '.join(tensors)}) must share one shape per segment, got {sorted(base)}.")
+        hint = "" if lead else "; per-sample conditions (one per batch element) need `per_sample=True`"
+        raise ValueError(f"the conditions ({', '.join(tensors)}) must share one shape per segment, "
+                         f"got {sorted(base)}{hint}.")
     return out
+
+
+def _batch_axis(condition: torch.Tensor, name: str, batch_size: int) -> torch.Tensor:
+    """A per-sample condition (B or 1, ...) expanded to (B, ...), refused without a leading batch axis."""
+    if condition.dim() == 0 or condition.shape[0] not in (1, batch_size):
+        raise ValueError(f"per-sample `{name}` must have a leading batch axis of {batch_size} (or 1 to share it "
+                         f"across the batch, e.g. `{name}[None]`), got shape {tuple(condition.shape)}.")
+    return condition.expand((batch_size,) + condition.shape[1:])
 
 
 def _split_timeline(timeline: Sequence[Waypoint]) -> tuple[list[torch.Tensor], list[int]]:

@@ -1,7 +1,7 @@
 """M-DPA on your own model: any ``model_fn(x, t, cond) -> prediction`` plugs into the long-range sampler.
 
 Here the model is an exact Gaussian toy with two classes (means -1 and +1 on channel 0); swap in your own
-network. Runs in a few seconds on a CPU.
+network (it may return a tensor, a diffusers output with ``.sample`` or a tuple). Runs in a few seconds on a CPU.
 """
 
 import torch
@@ -30,3 +30,10 @@ for name, guidance in {"M-DPA": ControlEnergyGuidance(guidance_scale=2.0), "Sine
     print(f"{name:6s} final weights {[round(w, 2) for w in result.weights[-1, 0].tolist()]}  "
           f"segment means {[round(m, 2) for m in means.tolist()]}  "
           f"control energy (sum over steps) {result.energy[:, 0].sum():.3f}")
+
+# A batch of different transitions: with per_sample=True every condition has a leading batch axis (1: shared).
+result = sampler.sample(source=torch.tensor([0, 1]), target=torch.tensor([1, 0]), null=torch.tensor([-1]),
+                        num_segments=K, batch_size=2, feature_dim=D, num_inference_steps=30, per_sample=True,
+                        generator=torch.Generator().manual_seed(0), progress=False)
+for b, means in enumerate(result.segments[:, :, :, 0].mean(dim=2).tolist()):
+    print(f"per-sample {b}: segment means {[round(m, 2) for m in means]}")

@@ -2,10 +2,12 @@
 
 A tiny class-conditional DiT is built from a config (random weights, no download) and denoises square
 latent tiles. The wide latent (C, H, W) is cut along its width into K overlapping tiles; the tiles are
-held as segments (B, K, W_tile, C, H), the width being the sequence axis, and a ``model_fn`` moves the
-width back to the last axis for the DiT. The guider is driven the way diffusers' modular pipelines
-drive guiders (``set_state``, ``prepare_inputs``, ``prepare_models``, ``guider(batches)``), plus the
-extension that gives it the scheduler, the tile layout and the latents. Runs in seconds on a CPU::
+held as segments (B, K, W_tile, C, H), the width being the sequence axis, and ``denoise_segments`` moves the
+width back to the last axis for the DiT. It takes the whole (B, K, L, *F) latents, unlike the sampler's
+``model_fn(x, t, cond)`` on flattened (N, L, *F) segments (``dpa_guidance.sampling``). The guider is driven
+the way diffusers' modular pipelines drive guiders (``set_state``, ``prepare_inputs``, ``prepare_models``,
+``guider(batches)``), plus the extension that gives it the scheduler, the tile layout and the latents.
+Runs in seconds on a CPU::
 
     PYTHONPATH=. python examples/diffusers_guider.py
 """
@@ -32,7 +34,8 @@ def tiny_dit(seed: int = 0) -> DiTTransformer2DModel:
     return model.eval()
 
 
-def model_fn(model: DiTTransformer2DModel, x: torch.Tensor, t: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+def denoise_segments(model: DiTTransformer2DModel, x: torch.Tensor, t: torch.Tensor,
+                     label: torch.Tensor) -> torch.Tensor:
     """Segments (B, K, W, C, H) -> DiT on tiles (B*K, C, H, W) -> the eps prediction as (B, K, W, C, H)."""
     n = x.shape[0] * x.shape[1]
     tiles = x.flatten(0, 1).movedim(1, -1)  # width from dim 1 to the last axis
@@ -58,7 +61,7 @@ def main(seed: int = 0) -> torch.Tensor:
         batches = guider.prepare_inputs(labels)
         for batch in batches:
             guider.prepare_models(model)
-            batch.noise_pred = model_fn(model, x, t, batch.class_labels)
+            batch.noise_pred = denoise_segments(model, x, t, batch.class_labels)
             guider.cleanup_models(model)
         pred = guider(batches).pred  # the stitched mixed prediction
         x = guider.stitch(scheduler.step(pred, t, x).prev_sample)  # hard continuity constraint on the state
