@@ -426,6 +426,18 @@ class TransitionGuidance(BaseGuidance):
         """Three predictions per step: source, target, unconditional."""
         return 3
 
+    def new(self, **kwargs) -> TransitionGuidance:
+        """A copy with the given configuration entries changed (diffusers' ``new``).
+
+        diffusers rebuilds from the config and drops entries it marks as defaults, which includes every argument
+        given positionally (``ScheduleGuidance("linear").new()`` came back as ``"sine"``); this builds from the
+        whole configuration instead.
+        """
+        return type(self)(**{**self._init_arguments(), **kwargs})
+
+    def _init_arguments(self) -> dict:
+        return {key: value for key, value in self.config.items() if not key.startswith("_")}
+
     def save_pretrained(self, save_directory, *args, **kwargs):
         """Save ``guider_config.json``; refused for a custom callable that a config cannot hold."""
         for key, value in self.config.items():
@@ -439,7 +451,7 @@ class ControlEnergyGuidance(TransitionGuidance):
     r"""M-DPA: per-step mixing weights that minimise control energy plus boundary costs.
 
     At each denoising step the weight ``w_k`` of every segment solves ``min_w J(w)`` (paper Eq. 8;
-    DESIGN.md section 2), with the first segment pinned to the source and the last to the target.
+    docs/method.md), with the first segment pinned to the source and the last to the target.
 
     Args:
         guidance_scale: CFG weight ``s`` (EDGE uses 2) or ``"edge_ramp"`` (EDGE's long-form ramp).
@@ -609,6 +621,13 @@ class ScheduleGuidance(TransitionGuidance):
         if name is None:
             name = CUSTOM_SCHEDULE_PREFIX + getattr(schedule, "__qualname__", type(schedule).__name__)
         self.register_to_config(schedule=name)
+
+    def _init_arguments(self) -> dict:
+        """The configuration, with a custom schedule's callable in place of its name."""
+        arguments = super()._init_arguments()
+        if arguments["schedule"].startswith(CUSTOM_SCHEDULE_PREFIX):
+            arguments["schedule"] = self._schedule
+        return arguments
 
     def weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None,
                 positions: torch.Tensor | None = None, **like) -> torch.Tensor:

@@ -233,3 +233,18 @@ def test_guider_config_round_trips_the_stitching(tmp_path):
     loaded = ControlEnergyGuidance.from_pretrained(tmp_path)
     assert (loaded.config.stitching, loaded.config.blend_window, loaded.config.junction_weight) == (
         "crossfade", "linear", 0.5)
+
+
+def test_new_keeps_every_setting_given_positionally_or_not():
+    def ease(u):
+        return u * u
+
+    for guidance in (ScheduleGuidance("linear", stitching="crossfade"), ScheduleGuidance(ease),
+                     ControlEnergyGuidance(3.0, 10.0, solver="adam")):
+        copy = guidance.new(blend_window="linear")
+        assert copy.config.blend_window == "linear"
+        for key, value in guidance.config.items():
+            if not key.startswith("_") and key != "blend_window":
+                assert copy.config[key] == value, key
+    assert ScheduleGuidance("linear").new()._schedule is not ScheduleGuidance("sine")._schedule
+    assert ScheduleGuidance(ease).new()._schedule is ease
