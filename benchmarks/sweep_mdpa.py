@@ -30,7 +30,7 @@ SWEEP_SEED = 1_000_000
 BASELINES = ("linear", "sigmoid", "sine")
 BASE = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
 # ``default`` is ControlEnergyGuidance's own defaults; one knob at a time around it, plus trust=none (the global
-# minimiser, which DESIGN.md predicts to collapse the transition).
+# minimiser, which docs/method.md explains can collapse the transition).
 SETTINGS = {
     "default": BASE,
     "lam=0.1": {**BASE, "lam": 0.1},

@@ -1,6 +1,6 @@
 """One denoising step's mixing problem: control energy plus boundary costs, a convex quadratic in w.
 
-Notation (DESIGN.md section 2; paper Eqs. 3-9). Per segment k of a batch element, with guidance
+Notation (docs/method.md; paper Eqs. 3-9). Per segment k of a batch element, with guidance
 scale ``s`` and the model's native predictions ``U`` (unconditional), ``A`` (source), ``B`` (target):
 
     P_k(w) = U + s * ((1 - w_k) (A - U) + w_k (B - U))           mixed prediction   (Eq. 3)

@@ -40,7 +40,7 @@ from tqdm.auto import tqdm, trange
 
 from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
-from .known import KnownFrames, impose_known
+from .known import KnownFrames, finish_known, impose_known
 from .stitching import check_stitching, overlap_add, stitch_overlaps
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
@@ -196,7 +196,10 @@ class LongRangeSampler:
             known: :class:`~dpa_guidance.known.KnownFrames`, clean values of some frames (values (B or 1, K, L,
                 *F), mask (K, L)), e.g. ``KnownFrames.from_sequence(clip, K, L, o)`` for the first frames of the
                 sequence: after every step they are replaced by the values noised to the next level, and
-                ``result.segments`` holds them exactly (RePaint; :mod:`dpa_guidance.known`). None: nothing known.
+                ``result.segments`` holds them exactly (RePaint; :mod:`dpa_guidance.known`). With
+                ``blend_frames=b > 0`` the residual between the known values and the final state on them is
+                faded into the ``b`` generated frames next to every known block, so the junction continues the
+                known frames (:func:`~dpa_guidance.known.finish_known`). None: nothing known.
             per_sample: every condition (``null`` included) has a leading batch axis of B, or 1 to share it, before
                 the optional K axis: batch element b travels from ``source[b]`` to ``target[b]`` (or along the
                 timeline's conditions ``[b]``; the waypoints' segment indices are shared). E.g. ``source=torch.
@@ -340,9 +343,11 @@ class LongRangeSampler:
             model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
             x = self.scheduler.step(model_output, t, sample, **step_kwargs).prev_sample
             if known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
-                last = i == len(timesteps) - 1
-                noise = None if last else stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
-                x = impose_known(x, known, None if last else levels.level_next, noise)
+                if i == len(timesteps) - 1:  # with known.blend_frames, the residual fades into the neighbours
+                    x = finish_known(x, known, self.overlap)
+                else:
+                    noise = stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
+                    x = impose_known(x, known, levels.level_next, noise)
             x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
             records.append(record)
             if callback is not None:

@@ -4,7 +4,7 @@ A schedule maps the normalised segment position ``u_k = k / (K - 1)`` in [0, 1] 
 with ``f(0) = 0`` (source) and ``f(1) = 1`` (target); along a timeline the position runs from 0 to 1
 within each interval between waypoints (:func:`dpa_guidance.timeline.segment_positions`). The paper
 compares linear, sigmoid and sine schedules without giving their shapes; the definitions below are this
-project's (DESIGN.md section 2).
+project's (docs/method.md).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Solvers for the per-step mixing weights: the exact box QP and the paper's 20 Adam steps.
 
 Both keep hard pins fixed and stay in ``bounds``. ``solve_exact`` minimises J over the box intersected
-with the trust region ``|w - w_init| <= r`` (DESIGN.md section 2): J is a convex quadratic
+with the trust region ``|w - w_init| <= r`` (docs/method.md): J is a convex quadratic
 (:meth:`dpa_guidance.energy.MixingProblem.quadratic`), so this is a small K x K bounded QP, solved
 batched by projected Newton iterations (Bertsekas 1982, "Projected Newton methods for optimization
 problems with simple constraints") until the KKT conditions hold; Q is tridiagonal, so each Newton

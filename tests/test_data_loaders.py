@@ -64,7 +64,8 @@ def test_pickles_with_code_are_refused(tmp_path, capsys):
         ("gBR_a.pkl", {"smpl_poses": np.zeros((2, 72)), "smpl_trans": np.zeros((2, 3))}, "missing key 'smpl_scaling'"),
         ("gXX_a.pkl", _aist_arrays(frames=2), "genre code"),
         ("gBR_b.pkl", [1, 2], "holds a dict"),
-        ("gBR_c.pkl", dict(_aist_arrays(frames=2), smpl_scaling=np.array([0.0])), "`smpl_scaling` must be positive"),
+        ("gBR_c.pkl", dict(_aist_arrays(frames=2), smpl_scaling=np.array([0.0])),
+         "`smpl_scaling` must be a positive finite number"),
     ],
 )
 def test_aist_errors(tmp_path, name, data, message):
@@ -107,7 +108,7 @@ def test_amass_motion_body_joints_at_30_fps(tmp_path, width, rate_key):
     ("kwargs", "message"),
     [
         ({"rate_key": None}, "missing key 'mocap_framerate'"),
-        ({"width": 72}, r"must be \(T, 156\) or \(T, 165\)"),
+        ({"width": 72}, r"`poses` must be \(T, 156 or 165\), got \(240, 72\)"),
         ({"rate": 0.0}, "positive finite frame rate"),
         ({"rate": math.nan}, "positive finite frame rate"),
     ],

@@ -57,12 +57,16 @@ def test_transition_writes_the_file(capsys, model_dir, tmp_path):
 
 def test_transition_stitching_option_reaches_the_sampler(capsys, model_dir, tmp_path):
     outputs = {}
-    for mode in ("copy", "average"):
+    for mode in ("copy", "average", "crossfade", None):
         out = tmp_path / f"{mode}.npz"
-        code, _, err = run(capsys, *transition_args(model_dir, out, **{"--segments": 3, "--stitching": mode}))
+        options = {"--segments": 3} if mode is None else {"--segments": 3, "--stitching": mode}
+        code, _, err = run(capsys, *transition_args(model_dir, out, **options))
         assert code == 0, err
         outputs[mode] = np.load(out)["features"]
+        assert str(np.load(out)["stitching"]) == (mode or "crossfade")
     assert not np.allclose(outputs["copy"], outputs["average"])
+    assert not np.allclose(outputs["copy"], outputs["crossfade"])
+    np.testing.assert_array_equal(outputs[None], outputs["crossfade"])  # the default
     code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "x.npz", **{"--stitching": "blend"}))
     assert code == 2 and "invalid choice: 'blend'" in err
 
@@ -176,10 +180,11 @@ def test_demo_quick_writes_every_file(capsys, model_dir, tmp_path):
     assert code == 0, err
     names = {p.name for p in out.iterdir()}
     video = "transition.mp4" if cli.mp4_available() else "transition.gif"
-    expected = {video, "frame_strip.png", "weights.png", "energy.png"}
+    expected = {video, "frame_strip.png", "weights.png", "energy.png", "seams.png", "view.html"}
     expected |= {f"everyday_to_dance_{m}{e}" for m in ("mdpa", "sine") for e in (".npz", ".bvh", ".pkl")}
     assert names == expected
     assert "M-DPA" in stdout and "Sine" in stdout and "objective" in stdout and str(out.resolve()) in stdout
+    assert str((out / "view.html").resolve()) in stdout and (out / "seams.png").stat().st_size > 10_000
 
 
 def test_a_missing_default_model_says_what_to_do(capsys, monkeypatch, tmp_path):
@@ -191,5 +196,5 @@ def test_a_missing_default_model_says_what_to_do(capsys, monkeypatch, tmp_path):
 def test_help_lists_every_subcommand(capsys):
     code, out, _ = run(capsys, "--help")
     assert code == 0
-    for command in ("classes", "transition", "compare", "train", "demo"):
+    for command in ("classes", "transition", "compare", "train", "demo", "view"):
         assert command in out

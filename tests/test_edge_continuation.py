@@ -10,7 +10,7 @@ from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import MinMaxNormalizer, cli
 from dpa_edge.assembly import AssembledMotion
-from dpa_edge.continuation import Clip, clip_features, continue_clip, read_clip
+from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
 from dpa_edge.export import bvh_text, smpl_pickle_arrays
 from dpa_edge.representation import feature_dim
 from dpa_edge.rotations import axis_angle_to_matrix
@@ -52,6 +52,7 @@ def test_the_output_starts_with_the_clips_last_frames(capsys, model_dirs, clips,
     assert continued["joints"].shape == (L + 2 * (L // 2), 22, 3)
     np.testing.assert_allclose(continued["joints"][:L], clip["joints"][-L:], atol=1e-4)  # on the clip's root path
     assert int(continued["known_frames"]) == L and str(continued["continued_from"]).endswith(f"{model}{extension}")
+    assert int(continued["continuation_blend_frames"]) == L // 2  # the residual fades over the sampler's overlap
     assert not np.allclose(continued["joints"][L:], continued["joints"][L - 1], atol=1e-3)  # then it moves on
 
 
@@ -111,6 +112,18 @@ def test_continue_clip_places_segments_on_the_clip_and_keeps_its_frames():
     assert torch.equal(out[0], features) and torch.equal(out[1, :4], features[4:])
     assert torch.equal(out[1, 4:, 7:], segments[1, 4:, 7:])  # the generated rotations are untouched
     torch.testing.assert_close(out[2, 0, 4:6], out[1, 4, 4:6])  # the roots are chained
+
+
+def test_clip_known_frames_blend_over_the_overlap_unless_told():
+    g = torch.Generator().manual_seed(0)
+    clip = Clip(axis_angle_to_matrix(0.1 * torch.randn(10, 22, 3, generator=g)), torch.randn(10, 3, generator=g), "r")
+    features = clip_features(clip, 22, 8)
+    normalizer = MinMaxNormalizer.fit(torch.randn(4, 8, feature_dim(22), generator=g))
+    known = clip_known_frames(features, normalizer, 3, 8, 4)
+    assert known.blend_frames == 4 and known.mask[0].all() and known.mask[1, :4].all()
+    assert clip_known_frames(features, normalizer, 3, 8, 4, blend_frames=0).blend_frames == 0
+    with pytest.raises(ValueError, match="blend_frames"):
+        clip_known_frames(features, normalizer, 3, 8, 4, blend_frames=-1)
 
 
 def write_one_frame(path):

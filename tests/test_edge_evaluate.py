@@ -120,7 +120,8 @@ def test_transition_pairs_and_guidance_choices():
     with pytest.raises(ValueError, match="`targets`"):
         evaluate.transition_pairs(CLASSES, targets=["everyday"])
     adam = evaluate.make_guidance("mdpa-adam", 2.0)
-    assert adam.config.solver == "adam" and evaluate.make_guidance("mdpa").config.trust_region is None
+    mdpa = evaluate.make_guidance("mdpa").config  # the validation sweep's knobs (sweep_mdpa_crossfade.md)
+    assert adam.config.solver == "adam" and (mdpa.trust_region, mdpa.lam, mdpa.stitching) == (0.2, 10.0, "crossfade")
     assert evaluate.make_guidance("sine").config.schedule == "sine"
     with pytest.raises(ValueError, match="unknown method 'cosine'"):
         evaluate.make_guidance("cosine")

@@ -10,7 +10,7 @@ from dpa_guidance.energy import MixingProblem, step_energy_scale
 
 
 def direct_objective(x, U, A, Bt, abar, ptype, s, o, lam, ew, es, w, root=(), pin_weight=None, prior=0.0):
-    """DESIGN.md section 2, written out term by term with explicit loops over segments."""
+    """docs/method.md, written out term by term with explicit loops over segments."""
     a, g = math.sqrt(abar), math.sqrt(1 - abar)
 
     def eps_of(p):

@@ -1,5 +1,6 @@
 """EDGE motion adapter for dpa-guidance: model, SMPL kinematics, data, training, metrics, CLI."""
 
+import importlib
 from importlib.metadata import PackageNotFoundError, version
 
 from .checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
@@ -8,6 +9,17 @@ from .model import DanceDecoder
 from .representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
 from .sampling import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
 from .skeleton import SMPL_22, SMPL_24, forward_kinematics
+
+_LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline"}
+"""Names imported from their module on first use (the pipeline pulls in the CLI, training and export code)."""
+
+
+def __getattr__(name: str) -> object:
+    """Import a `_LAZY` name from its module on first use."""
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 try:
     __version__ = version("dpa-guidance")
@@ -23,6 +35,8 @@ __all__ = [
     "DanceDecoder",
     "EdgeLossConfig",
     "MinMaxNormalizer",
+    "MotionTransitionOutput",
+    "MotionTransitionPipeline",
     "edge_loss",
     "edge_sampling_preset",
     "features_to_motion",

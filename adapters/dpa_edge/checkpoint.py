@@ -5,20 +5,28 @@ where ``normalizer`` is a pickled ``dataset.preprocess.Normalizer`` holding a ``
 `load_edge_checkpoint` unpickles with torch's weights-only unpickler, which builds only tensors and plain
 containers, plus exactly those two class paths mapped onto inert stand-ins here; any other pickled object
 (a class, a function such as ``os.system``) is refused before it runs.
+
+A file that is not such a checkpoint or model directory (empty, truncated, not a zip / safetensors / JSON,
+missing keys, wrong shapes, NaN or infinite weights or statistics) is refused with
+`dpa_edge.readers.MotionFileError` naming the file and the problem.
 """
 
 from __future__ import annotations
 
+import json
 import pickle
 import re
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
+from diffusers.utils import CONFIG_NAME, SAFETENSORS_WEIGHTS_NAME
+from safetensors import safe_open
 
 from dpa_edge.model import DanceDecoder
+from dpa_edge.readers import MotionFileError, read_text, reading
 from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
 
 __all__ = [
@@ -70,15 +78,17 @@ def load_edge_checkpoint(
     checkpoint = _read_checkpoint(Path(path))
     state_dict = checkpoint[_STATE_DICT_KEYS[which]]
     if not isinstance(state_dict, dict):
-        raise ValueError(f"{path}: `{_STATE_DICT_KEYS[which]}` is a {type(state_dict).__name__}, not a state dict")
-    config = infer_edge_config(state_dict, num_heads=num_heads, dropout=dropout)
-    model = DanceDecoder(**config)
-    _check_state_dict(model, state_dict, path)
-    model.load_state_dict(state_dict, strict=True)
-    normalizer = _normalizer_from_pickle(checkpoint["normalizer"], path)
+        raise MotionFileError(path, f"`{_STATE_DICT_KEYS[which]}` is a {type(state_dict).__name__}, not a state dict")
+    with reading(path, "an EDGE checkpoint"):  # sizes a corrupt file gives may fail in torch's own checks
+        config = infer_edge_config(state_dict, num_heads=num_heads, dropout=dropout)
+        model = DanceDecoder(**config)
+        _check_state_dict(model, state_dict, path)
+        _check_finite(path, state_dict, "weights")
+        model.load_state_dict(state_dict, strict=True)
+        normalizer = _normalizer_from_pickle(checkpoint["normalizer"], path)
     if normalizer.num_channels != config["nfeats"]:
-        raise ValueError(
-            f"{path}: the normaliser has {normalizer.num_channels} channels but the model {config['nfeats']} features"
+        raise MotionFileError(
+            path, f"the normaliser has {normalizer.num_channels} channels but the model {config['nfeats']} features"
         )
     return model.eval(), normalizer
 
@@ -122,35 +132,78 @@ def save_model_with_normalizer(model: DanceDecoder, normalizer: MinMaxNormalizer
 
 
 def load_model_with_normalizer(directory: str | Path) -> tuple[DanceDecoder, MinMaxNormalizer | None]:
-    """Load what `save_model_with_normalizer` wrote: ``(model in eval mode, normaliser or None)``."""
+    """Load what `save_model_with_normalizer` wrote: ``(model in eval mode, normaliser or None)``.
+
+    Raises:
+        FileNotFoundError: no config.json or weights.
+        MotionFileError: naming the file: a config that is not a JSON object, weights or a normaliser that
+            are not complete safetensors files, or hold NaN or infinite values; naming the directory: a
+            config and weights that do not make a `DanceDecoder`.
+    """
     directory = Path(directory)
-    model = DanceDecoder.from_pretrained(directory)
-    has_normalizer = (directory / NORMALIZER_FILENAME).is_file()
-    return model.eval(), MinMaxNormalizer.from_pretrained(directory) if has_normalizer else None
+    config_path, weights = directory / CONFIG_NAME, directory / SAFETENSORS_WEIGHTS_NAME
+    with reading(config_path, "a JSON model config"):
+        if not isinstance(json.loads(read_text(config_path, "model config")), dict):
+            raise MotionFileError(config_path, "a model config holds a JSON object")
+    stored = None
+    if weights.is_file():
+        with reading(weights, "a safetensors file of model weights"), safe_open(str(weights), framework="pt") as f:
+            stored = set(f.keys())  # the header and the data it covers are checked on opening
+    with reading(directory, f"a dpa_edge model ({CONFIG_NAME} + {SAFETENSORS_WEIGHTS_NAME})"):
+        model = DanceDecoder.from_pretrained(directory)
+    state = model.state_dict()
+    if stored is not None and stored != set(state):  # diffusers only warns, and leaves the missing ones unset
+        missing, unexpected = sorted(set(state) - stored), sorted(stored - set(state))
+        raise MotionFileError(weights, f"the weights do not match the config's model: missing {missing[:5]}, "
+                                       f"unexpected {[key[:60] for key in unexpected[:5]]}")  # fmt: skip
+    _check_finite(weights, state, "weights")
+    normalizer_path = directory / NORMALIZER_FILENAME
+    if not normalizer_path.is_file():
+        return model.eval(), None
+    with reading(normalizer_path, "a normaliser file (safetensors)"):
+        normalizer = MinMaxNormalizer.from_pretrained(directory)
+    _check_finite(normalizer_path, {n: getattr(normalizer, n) for n in _NORMALIZER_STATS}, "statistics")
+    return model.eval(), normalizer
+
+
+_NORMALIZER_STATS = ("scale", "offset", "data_min", "data_max")
+
+
+def _check_finite(path: str | Path, tensors: Mapping[str, Any], what: str) -> None:
+    """Refuse NaN or infinite values in any floating tensor of `tensors`, naming the first such entry."""
+    for name, value in tensors.items():
+        if isinstance(value, torch.Tensor) and value.is_meta:
+            raise MotionFileError(path, f"the {what} lack `{name}` (it was never loaded)")
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not torch.isfinite(value).all():
+            raise MotionFileError(path, f"the {what} hold NaN or infinite values (in `{name}`)")
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
     """Unpickle an EDGE checkpoint with the weights-only unpickler and check its top-level layout."""
     if not path.is_file():
         raise FileNotFoundError(f"no EDGE checkpoint at {path}")
+    if path.stat().st_size == 0:
+        raise MotionFileError(path, "the file is empty (0 bytes), not a torch checkpoint")
     if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path} is not a torch checkpoint file (torch.save writes a zip archive)")
-    try:
-        with torch.serialization.safe_globals(_ALLOWED_CLASSES):
-            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        refused = re.search(r"GLOBAL ([\w.]+)", str(error))
-        what = f"`{refused.group(1)}`" if refused else "an object"
-        raise ValueError(
-            f"refusing to load {path}: it pickles {what}, which is not part of EDGE's checkpoint layout "
-            f"(allowed: tensors, plain containers, {EDGE_NORMALIZER_CLASS}, {EDGE_SCALER_CLASS})"
-        ) from error
-    except (RuntimeError, EOFError, OSError) as error:
-        raise ValueError(f"{path} is not a torch checkpoint file ({error})") from error
+        raise MotionFileError(path, "it is not a torch checkpoint file (torch.save writes a zip archive): truncated, "
+                                    "or another kind of file")  # fmt: skip
+    with reading(path, "a torch checkpoint"):
+        try:
+            with torch.serialization.safe_globals(_ALLOWED_CLASSES):
+                checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as error:
+            refused = re.search(r"GLOBAL ([\w.]+)", str(error))
+            if refused is None:
+                raise
+            raise MotionFileError(
+                path, f"refusing to load {path.name}: it pickles `{refused.group(1)}`, which is not part of EDGE's "
+                      f"checkpoint layout (allowed: tensors, plain containers, {EDGE_NORMALIZER_CLASS}, "
+                      f"{EDGE_SCALER_CLASS})"
+            ) from error
     required = (*_STATE_DICT_KEYS.values(), "normalizer")
     if not isinstance(checkpoint, dict) or any(key not in checkpoint for key in required):
-        found = sorted(checkpoint) if isinstance(checkpoint, dict) else type(checkpoint).__name__
-        raise ValueError(f"{path} is not an EDGE checkpoint: expected keys {list(required)}, got {found}")
+        found = sorted(map(str, checkpoint)) if isinstance(checkpoint, dict) else type(checkpoint).__name__
+        raise MotionFileError(path, f"it is not an EDGE checkpoint: expected keys {list(required)}, got {found}")
     return checkpoint
 
 
@@ -191,21 +244,23 @@ def _check_state_dict(model: DanceDecoder, state_dict: dict[str, Any], path: str
     if mismatched:
         problems.append("wrong sizes: " + "; ".join(mismatched))
     if problems:
-        raise ValueError(f"{path}: the state dict does not match EDGE's DanceDecoder: " + "; ".join(problems))
+        raise MotionFileError(path, "the state dict does not match EDGE's DanceDecoder: " + "; ".join(problems))
 
 
 def _normalizer_from_pickle(pickled: object, path: str | Path) -> MinMaxNormalizer:
     """Turn the unpickled EDGE Normalizer stand-in into a `MinMaxNormalizer`."""
     scaler = getattr(pickled, "scaler", None) if isinstance(pickled, _PickledNormalizer) else None
     if not isinstance(scaler, _PickledScaler):
-        raise ValueError(
-            f"{path}: `normalizer` must be a pickled {EDGE_NORMALIZER_CLASS} whose `scaler` is a "
-            f"{EDGE_SCALER_CLASS}, got {type(pickled).__name__}"
+        raise MotionFileError(
+            path, f"`normalizer` must be a pickled {EDGE_NORMALIZER_CLASS} whose `scaler` is a "
+                  f"{EDGE_SCALER_CLASS}, got {type(pickled).__name__}"
         )
     fields = vars(scaler)
     missing = [name for name in _SCALER_FIELDS if name not in fields]
     if missing:
-        raise ValueError(f"{path}: the pickled {EDGE_SCALER_CLASS} lacks " + ", ".join(f"`{m}`" for m in missing))
-    tensors = [torch.as_tensor(fields[name]).flatten() for name in ("scale_", "min_", "data_min_", "data_max_")]
+        raise MotionFileError(path, f"the pickled {EDGE_SCALER_CLASS} lacks " + ", ".join(f"`{m}`" for m in missing))
+    names = ("scale_", "min_", "data_min_", "data_max_")
+    tensors = [torch.as_tensor(fields[name]).flatten() for name in names]
+    _check_finite(path, dict(zip(names, tensors)), f"normaliser ({EDGE_SCALER_CLASS}) statistics")
     lo, hi = (float(v) for v in fields["feature_range"])
     return MinMaxNormalizer(*tensors, feature_range=(lo, hi), clip=bool(fields["clip"]))

@@ -1,6 +1,6 @@
 """A small motion-style classifier, to tell whether a window of motion looks like the source or the target.
 
-It measures transition fidelity (DESIGN.md section 4): slid along a generated long sequence, its
+It measures transition fidelity (docs/method.md, "Evaluation"): slid along a generated long sequence, its
 target-class probability should rise from ~0 at the start to ~1 at the end, gradually.
 
 Design. A 1D temporal conv net over joint positions, not over the model's normalised features, so that it

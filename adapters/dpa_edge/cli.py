@@ -27,9 +27,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from dpa_edge.assembly import AssembledMotion, assemble_motion
-from dpa_edge.continuation import CLIP_EXTENSIONS, Clip, clip_features, clip_known_frames, continue_clip, read_clip
+from dpa_edge.assembly import AssembledMotion
+from dpa_edge.continuation import CLIP_EXTENSIONS, Clip, read_clip
 from dpa_edge.export import (
+    GLTF_EXTENSIONS,
     MOTION_EXTENSIONS,
     SUPPORTED_EXTENSIONS,
     check_extension,
@@ -38,11 +39,10 @@ from dpa_edge.export import (
     write_video,
 )
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
-from dpa_edge.representation import num_joints_from_features, sampler_root_channels
-from dpa_edge.sampling import edge_sampling_preset, null_condition
+from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_guidance import SampleResult, StreamedSegment
-from dpa_guidance.energy import STITCHINGS
 from dpa_guidance.guidance import TransitionGuidance
+from dpa_guidance.stitching import STITCHINGS, overlap_add
 from dpa_guidance.timeline import check_timeline_indices
 
 if TYPE_CHECKING:  # matplotlib is imported only when something is rendered
@@ -120,15 +120,15 @@ def check_method(method: str) -> str:
 
 
 def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None,
-                  stitching: str = "copy", trust_region: float | None = None) -> TransitionGuidance:
+                  stitching: str = DEFAULT_STITCHING, trust_region: float | None = None) -> TransitionGuidance:
     """The guidance of a method name, with the evaluation's settings (`dpa_edge.evaluate.DEFAULT_MDPA`).
 
     Args:
         method: one of `METHODS`.
         guidance_scale: CFG weight (or ``"edge_ramp"``).
         lam: weight of the overlap cost; ``None`` keeps the evaluation's.
-        stitching: ``"copy"`` (EDGE's) or ``"average"`` (the overlapping predictions take their mean).
-        trust_region: the exact solver's radius around the ramp; ``None`` keeps the evaluation's (none), ``<= 0``
+        stitching: `dpa_guidance.stitching.STITCHINGS` (default `DEFAULT_STITCHING`; ``"copy"``: EDGE's).
+        trust_region: the exact solver's radius around the ramp; ``None`` keeps the evaluation's (0.2), ``<= 0``
             is none.
     """
     from dpa_edge.evaluate import DEFAULT_MDPA
@@ -171,6 +171,8 @@ class Transition:
     known_frames: int = 0
     streamed: StreamedRun | None = None
     trust_region: float | None = None  # M-DPA's (exact solver) radius around the ramp; None: none
+    stitching: str = DEFAULT_STITCHING  # how the segments' predictions were joined (`dpa_guidance.stitching`)
+    continuation_blend_frames: int = 0  # generated frames after the clip that its final residual fades into
 
     @property
     def weights(self) -> torch.Tensor:
@@ -183,17 +185,20 @@ class Transition:
         return self.weights.shape[-1]
 
     def frame_segments(self) -> np.ndarray:
-        """(T,) the 0-based segment whose mix each frame carries.
-
-        An overlap frame carries the earlier segment's: stitching copies segment k's tail into k+1's head.
-        """
+        """(T,) the 0-based segment that holds each frame first (an overlap frame: the earlier segment)."""
         hop = self.segment_length - self.overlap
         frames = np.arange(self.motion.num_frames)
         return np.minimum(np.maximum(frames - self.overlap, 0) // hop, self.num_segments - 1)
 
     def frame_weights(self) -> np.ndarray:
-        """(T,) the final step's mixing weight of each frame's segment (`frame_segments`)."""
-        return self.weights[-1].to(torch.float32).numpy()[self.frame_segments()]
+        """(T,) the final step's mixing weight each frame carries, stitched like the predictions.
+
+        Under ``"copy"`` an overlap frame carries the earlier segment's weight; under ``"crossfade"`` the blend of
+        both segments' weights with the stitching's window (`dpa_guidance.stitching.overlap_add`).
+        """
+        K, L = self.num_segments, self.segment_length
+        per_frame = self.weights[-1].to(torch.float64).reshape(1, K, 1).expand(1, K, L)
+        return overlap_add(per_frame, self.overlap, self.stitching)[0].to(torch.float32).numpy()
 
     def records(self) -> dict[str, object]:
         """The per-step records and settings saved beside the motion in a ``.npz``.
@@ -212,9 +217,11 @@ class Transition:
             "source": self.source, "target": self.target, "method": self.method, "seed": self.seed,
             "segment_length": self.segment_length, "overlap": self.overlap, "guidance_scale": str(self.guidance_scale),
             "lam": self.lam, "frame_weights": self.frame_weights(), "known_frames": self.known_frames,
+            "stitching": self.stitching,
             **({} if self.method != "mdpa" else {"trust_region": str(self.trust_region or "none")}),
             **({} if self.timeline is None else {"timeline": format_timeline(self.timeline)}),
-            **({} if self.continued_from is None else {"continued_from": self.continued_from}),
+            **({} if self.continued_from is None else {"continued_from": self.continued_from,
+                                                       "continuation_blend_frames": self.continuation_blend_frames}),
         }  # fmt: skip
 
 
@@ -281,12 +288,12 @@ def generate_transition(
     progress: bool = True,
     timeline: Sequence[tuple[str, int]] | None = None,
     continue_from: Clip | str | Path | None = None,
-    stitching: str = "copy",
+    stitching: str = DEFAULT_STITCHING,
     window_segments: int | None = None,
     commit_segments: int = 1,
     trust_region: float | None = None,
 ) -> Transition:
-    """Sample one transition with EDGE's sampler and the given mixing method.
+    """Sample one transition with EDGE's sampler and the given mixing method (`dpa_edge.pipeline`'s pipeline).
 
     Args:
         motion_model: from `load_motion_model`.
@@ -303,55 +310,25 @@ def generate_transition(
         timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
             0 = s_0 < s_1 < ... (`dpa_guidance.timeline`); the motion passes through every class in turn.
         continue_from: a clip (or its file, `dpa_edge.continuation.read_clip`) to continue: its last frames
-            (up to one segment) are known frames, and the motion starts with them on the clip's root path.
-        stitching: ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head) or ``"average"``.
+            (up to one segment) are known frames, and the motion starts with them on the clip's root path; the
+            final residual of the known frames fades into the next ``overlap`` frames (recorded as
+            ``continuation_blend_frames``; `dpa_edge.continuation.clip_known_frames`).
+        stitching: how the segments' predictions join (`dpa_guidance.stitching`): ``"crossfade"`` (default, no
+            jolt at the seams), ``"average"`` or ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head).
         window_segments: stream the sequence (`LongRangeSampler.stream`) with windows of this many segments
             (>= 2); None samples all K segments together. A window of K or more segments is the unstreamed run.
         commit_segments: segments committed per window when streaming, 1 .. window_segments - 1.
-        trust_region: M-DPA's radius around the ramp (`make_guidance`); None keeps the evaluation's (none). Over
+        trust_region: M-DPA's radius around the ramp (`make_guidance`); None keeps the evaluation's (0.2). Over
             many segments, and in a streamed window without a pin, only a radius keeps the weights on the ramp.
     """
-    num_segments = resolve_segments(source, target, timeline, num_segments)
-    _check_counts(num_segments, num_inference_steps)
-    _check_stream(window_segments, commit_segments, continue_from is not None)
-    if timeline is None:
-        conditions = {"source": torch.tensor(class_id(motion_model, source)),
-                      "target": torch.tensor(class_id(motion_model, target))}  # fmt: skip
-    else:
-        conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index) for name, index in timeline]}
-        source, target = timeline[0][0], timeline[-1][0]
-    guidance = make_guidance(method, guidance_scale, lam, stitching, trust_region)
-    model = motion_model.model
-    preset = edge_sampling_preset(model, root_channels=sampler_root_channels(motion_model.normalizer))
-    sampler = preset.sampler
-    known, clip_frames = None, None
-    if continue_from is not None:
-        clip = continue_from if isinstance(continue_from, Clip) else read_clip(continue_from)
-        clip_frames = clip_features(clip, num_joints_from_features(model.config.nfeats), sampler.segment_length)
-        known = clip_known_frames(clip_frames, motion_model.normalizer, num_segments, sampler.segment_length,
-                                  sampler.overlap)  # fmt: skip
-    common = dict(null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats,
-                  guidance=guidance, num_inference_steps=num_inference_steps, eta=preset.eta,
-                  generator=torch.Generator().manual_seed(seed), progress=progress, **conditions)  # fmt: skip
-    start = time.perf_counter()
-    result, streamed = None, None
-    if window_segments is None:
-        result = sampler.sample(known=known, **common)
-        segments = result.segments[0]
-    else:
-        committed = list(sampler.stream(window_segments=window_segments, commit_segments=commit_segments, **common))
-        segments, streamed = _streamed(committed, window_segments, commit_segments, sampler.scheduler.timesteps)
-    wall_time = time.perf_counter() - start
-    segments = motion_model.normalizer.unnormalize(segments.to(torch.float32))
-    if clip_frames is not None:
-        segments = continue_clip(segments, clip_frames, sampler.overlap)
-    motion = assemble_motion(segments, sampler.overlap)
-    return Transition(motion, result, method, source, target, motion_model.classes, seed, sampler.segment_length,
-                      sampler.overlap, guidance_scale, guidance.config.lam, wall_time,
-                      None if timeline is None else tuple((name, int(index)) for name, index in timeline),
-                      None if continue_from is None else clip.source,
-                      0 if clip_frames is None else clip_frames.shape[0], streamed,
-                      getattr(guidance.config, "trust_region", None))  # fmt: skip
+    from dpa_edge.pipeline import MotionTransitionPipeline  # the pipeline builds on this module
+
+    pipeline = MotionTransitionPipeline.from_motion_model(motion_model)
+    pipeline.set_progress_bar_config(disable=not progress)
+    return pipeline(source, target, num_segments, method, num_inference_steps, torch.Generator().manual_seed(seed),
+                    timeline, continue_from, guidance_scale=guidance_scale, lam=lam, stitching=stitching,
+                    trust_region=trust_region, window_segments=window_segments,
+                    commit_segments=commit_segments).transition
 
 
 def _streamed(committed: Sequence[StreamedSegment], window_segments: int, commit_segments: int,
@@ -386,7 +363,7 @@ def _panel(transition: Transition) -> Panel:
     """The render panel of a transition."""
     from dpa_edge.render import Panel
 
-    return Panel(METHOD_TITLES[transition.method], transition.motion.joints.numpy(),
+    return Panel(METHOD_TITLES.get(transition.method, transition.method), transition.motion.joints.numpy(),
                  transition.frame_weights(), transition.frame_segments(), transition.num_segments)  # fmt: skip
 
 
@@ -404,7 +381,7 @@ def write_video_of(path: str | Path, transitions: Sequence[Transition], progress
 
 def write_transition(path: str | Path, transition: Transition, progress: bool = True) -> Path:
     """Save a transition in the format of the path's extension (`SUPPORTED_EXTENSIONS`)."""
-    if check_extension(path) in MOTION_EXTENSIONS:
+    if check_extension(path) in MOTION_EXTENSIONS + GLTF_EXTENSIONS:
         return write_motion(path, transition.motion, transition.records())
     return write_video_of(path, [transition], progress)
 
@@ -429,7 +406,10 @@ def _cmd_transition(args: argparse.Namespace) -> int:
     timeline = None if args.timeline is None else parse_timeline(args.timeline)
     _check_counts(resolve_segments(args.source, args.target, timeline, args.segments), args.steps)
     _check_stream(args.stream, args.commit, args.continue_from is not None)
-    clip = None if args.continue_from is None else read_clip(args.continue_from)
+    try:  # a missing, unsupported or malformed clip (MotionFileError): the message names the file
+        clip = None if args.continue_from is None else read_clip(args.continue_from)
+    except (OSError, ValueError) as error:
+        raise UsageError(str(error)) from None
     motion_model = load_motion_model(args.model)
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
@@ -503,12 +483,16 @@ def run_demo(out: Path, quick: bool = False, model: str | Path | None = None, se
     """Everyday -> dance with M-DPA and with Sine (same seed, sampler and stitching): files, plots, table.
 
     Writes into `out`: the side-by-side video (MP4, or GIF without imageio-ffmpeg), the frame strip, the
-    weight-trajectory and control-energy plots, and ``.npz`` / ``.bvh`` / ``.pkl`` motions per method.
+    weight-trajectory, control-energy and seam (joint acceleration along the sequence) plots, a page that plays
+    both in a browser (``view.html``), and ``.npz`` / ``.bvh`` / ``.pkl`` motions per method.
 
     Returns:
         What was written, by short name.
     """
+    from dpa_edge.protocol import acceleration_profile, seam_frames
     from dpa_edge.render import plot_energy, plot_weights, save_frame_strip
+    from dpa_edge.report import plot_seam_profile
+    from dpa_edge.viewer import write_viewer
 
     start = time.perf_counter()
     motion_model = load_motion_model(model)
@@ -531,9 +515,16 @@ def run_demo(out: Path, quick: bool = False, model: str | Path | None = None, se
     files["frame strip"] = save_frame_strip(out / "frame_strip.png", [_panel(t) for t in transitions.values()])
     files["weights plot"] = plot_weights(out / "weights.png", {n: t.result.weights[:, 0] for n, t in titles.items()})
     files["energy plot"] = plot_energy(out / "energy.png", {n: t.result.energy[:, 0] for n, t in titles.items()})
+    first = next(iter(transitions.values()))
+    seams = seam_frames(first.num_segments, first.segment_length, first.overlap)
+    profiles = {n: acceleration_profile(t.motion.joints.numpy()[None], first.motion.fps) for n, t in titles.items()}
+    files["seam plot"] = plot_seam_profile(profiles, seams, first.motion.fps, out / "seams.png")
+    files["viewer"] = write_viewer([files[f"{source}_to_{target}_{m}.npz"] for m in transitions], out / "view.html",
+                                   titles=list(titles))
     print(summary_table(transitions))
     print(f"\nfiles in {out.resolve()}:")
     print("\n".join(f"  {path.name}" for path in files.values()))
+    print(f"open {files['viewer'].resolve()} in a browser to play both")
     say(f"demo finished in {time.perf_counter() - start:.0f} s")
     return files
 
@@ -574,6 +565,22 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    """Write the HTML page that plays the ``FILE.npz`` motions side by side (`dpa_edge.viewer`) to ``--out``."""
+    from dpa_edge.viewer import write_viewer
+
+    if not args.files:
+        raise UsageError("give at least one motion to view: dpa-motion view FILE.npz [FILE.npz ...] --out view.html")
+    try:
+        written = write_viewer(args.files, args.out, titles=args.title)
+    except (FileNotFoundError, ValueError) as error:
+        raise UsageError(str(error)) from None
+    if not args.quiet:
+        print(f"wrote {written} ({len(args.files)} motion{'s' if len(args.files) > 1 else ''}, "
+              f"{written.stat().st_size / 1e3:.0f} kB; open it in a browser)")  # fmt: skip
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``dpa-motion`` argument parser."""
     parser = argparse.ArgumentParser(prog="dpa-motion", description="Long-range motion transitions with M-DPA.")
@@ -601,11 +608,11 @@ def build_parser() -> argparse.ArgumentParser:
                             help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
     transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
     transition.add_argument("--trust-region", type=_finite_float, metavar="R",
-                            help="M-DPA's radius around the ramp (default: the evaluation's, none; <= 0: none); "
+                            help="M-DPA's radius around the ramp (default: the evaluation's, 0.2; <= 0: none); "
                                  "0.2 keeps long or streamed transitions ramp-like")
-    transition.add_argument("--stitching", choices=STITCHINGS, default="copy",
-                            help="overlapping predictions: copy segment k's tail into k+1's head (default, EDGE's) "
-                                 "or average both (benchmarks/results/compare_average_stitching.md)")
+    transition.add_argument("--stitching", choices=STITCHINGS, default=DEFAULT_STITCHING,
+                            help="how the segments' predictions join on their overlaps (default %(default)s: no jolt "
+                                 "at the seams; copy: EDGE's, segment k's tail overwrites k+1's head; average)")
     transition.add_argument("--stream", type=int, metavar="W",
                             help="generate window by window, W segments at a time (memory and time per segment of "
                                  "one window, for long sequences); the output has no per-step energy records")
@@ -626,6 +633,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
     demo.add_argument("--quiet", action="store_true", help="no progress bars")
     demo.set_defaults(run=_cmd_demo)
+
+    view = commands.add_parser("view", help="write one self-contained HTML page that plays motions side by side")
+    view.add_argument("files", nargs="*", metavar="FILE", help="motions written by `dpa-motion transition` (.npz)")
+    view.add_argument("--out", required=True, help="the page to write (.html; no network needed to open it)")
+    view.add_argument("--title", action="append", help="a motion's headline, once per FILE in order "
+                                                       "(default: its method)")  # fmt: skip
+    view.add_argument("--quiet", action="store_true", help="no message")
+    view.set_defaults(run=_cmd_view)
     return parser
 
 

@@ -57,7 +57,8 @@ scored by the same functions as every method:
 - ``mdpa-continuation`` (`CompareConfig.continuation`, ``--continuation``): the transition pairs as for the other
   rows, each sequence continuing a real clip: a held-out window of the source class from the GT row's half (disjoint
   from the reference draw), held as known frames (`dpa_guidance.KnownFrames`) over the whole first segment, as
-  ``dpa-motion transition --continue-from`` does (its last L frames), so generation starts at frame L. So one of
+  ``dpa-motion transition --continue-from`` does (its last L frames, the final residual blended into the next
+  o = L/2 generated frames), so generation starts at frame L. So one of
   the K re-sliced windows of each sequence is the clip itself. Plus the velocity jump at the clip/generation
   boundary (frame L) as a percentile of the data's distribution (``boundary_*``) and how far the output's known
   frames are from the clip (``known_max_error``: joint positions in metres, frame-0 root at the horizontal origin;
@@ -168,7 +169,9 @@ reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
 FRAME_TIMES = ("data", "reference")
 FINE_FRAMES = 10
 """Default window of the fine transition instrument (`compare`'s ``fine_classifier``): a third of a second."""
-DEFAULT_MDPA = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": None, "init": "ramp"}
+DEFAULT_MDPA = {"lam": 10.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
+"""M-DPA's knobs in the evaluation and `dpa-motion`: the validation sweep's choice under crossfade stitching
+(`benchmarks/results/sweep_mdpa_crossfade.md`; the junction cost, swept at 1, 10 and 100, did not help FID: 0)."""
 """M-DPA's knobs for the evaluation, chosen by ``benchmarks/sweep_mdpa.py`` on the training split of the shipped
 default model (``benchmarks/results/sweep_mdpa.md``): ControlEnergyGuidance's defaults without the trust region
 (the global minimiser of each step's objective)."""
@@ -770,7 +773,8 @@ def _continuation_row(context: _RowContext) -> tuple[dict, dict]:
     values = features if context.normalizer is None else context.normalizer.normalize(features)
 
     def conditions(ids: list[int], pair: tuple[str, str]) -> dict:
-        known = KnownFrames.from_sequence(values[ids], config.num_segments, length, length // 2)
+        known = KnownFrames.from_sequence(values[ids], config.num_segments, length, length // 2,
+                                          blend_frames=length // 2)  # the residual blend of --continue-from
         return {**_pair_conditions(setup, pair), "known": known}
 
     records = _generate(setup, "mdpa", context.jobs, conditions)
@@ -906,7 +910,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lam", type=float, default=DEFAULT_MDPA["lam"], help="M-DPA overlap-cost weight")
     parser.add_argument("--energy-weighting", default=DEFAULT_MDPA["energy_weighting"], help="M-DPA c_t")
     parser.add_argument("--trust-region", type=float, default=DEFAULT_MDPA["trust_region"],
-                        help="M-DPA exact-solver trust region (default none; <= 0: none)")
+                        help="M-DPA exact-solver trust region (default %(default)s; <= 0: none)")
     parser.add_argument("--init", default=DEFAULT_MDPA["init"], help="M-DPA initial weights")
     parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
     parser.add_argument("--timeline", type=parse_timeline_arg, metavar="CLASS,CLASS,CLASS[,...]",

@@ -3,7 +3,8 @@
 A model directory (what ``python -m dpa_edge.train`` exports to ``OUT/model``) holds the EMA weights
 (``diffusion_pytorch_model.safetensors`` + ``config.json``, diffusers layout), ``normalizer.safetensors``,
 ``classes.json`` (class names in id order) and ``training.json`` (the `TrainConfig` and the run's facts).
-The shipped default lives in `DEFAULT_MODEL_DIR` with its ``MODEL_CARD.md``.
+The shipped default lives in `DEFAULT_MODEL_DIR` with its ``MODEL_CARD.md``. A directory with a corrupt
+file is refused with `dpa_edge.readers.MotionFileError` naming that file and the problem.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 
 from dpa_edge.checkpoint import load_model_with_normalizer
 from dpa_edge.model import DanceDecoder
+from dpa_edge.readers import MotionFileError, read_text, reading
 from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
 from dpa_edge.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
 
@@ -66,6 +68,11 @@ def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -
 
     Returns:
         A `PretrainedModel`, the model in eval mode on `device`.
+
+    Raises:
+        FileNotFoundError: a file of `MODEL_FILES` is missing (all are listed).
+        MotionFileError: naming the corrupt file (empty, truncated, not JSON / safetensors, NaN weights, the
+            wrong content) and saying the directory is corrupt or incomplete.
     """
     directory = Path(directory)
     missing = [name for name in MODEL_FILES if not (directory / name).is_file()]
@@ -74,15 +81,27 @@ def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -
                                 f"(a model directory holds {list(MODEL_FILES)})")
     try:
         model, normalizer = load_model_with_normalizer(directory)
-        classes = tuple(json.loads((directory / CLASSES_FILE).read_text()))
-        training = json.loads((directory / TRAINING_FILE).read_text())
-        config = TrainConfig.from_dict(training.pop("config"))
-    except (OSError, ValueError, KeyError, TypeError, RuntimeError) as error:
-        raise ValueError(f"{directory}: the model directory is corrupt or incomplete ({error})") from error
-    if model.config.num_classes != len(classes):
-        raise ValueError(f"{directory}: the model has {model.config.num_classes} classes but {CLASSES_FILE} "
-                         f"lists {len(classes)}")
-    return PretrainedModel(model.to(device).eval(), normalizer, classes, config, training, directory)
+        classes = _read_json(directory / CLASSES_FILE, list, "a JSON list of class names")
+        if not classes or not all(isinstance(c, str) for c in classes) or len(set(classes)) != len(classes):
+            raise MotionFileError(directory / CLASSES_FILE, f"must list distinct class names, got {classes!r:.80}")
+        training = _read_json(directory / TRAINING_FILE, dict, "a JSON object with the run's 'config'")
+        with reading(directory / TRAINING_FILE, "the training record of dpa_edge.train"):
+            config = TrainConfig.from_dict(training.pop("config"))
+        if model.config.num_classes != len(classes):
+            raise MotionFileError(directory / CLASSES_FILE, f"lists {len(classes)} classes but the model has "
+                                                            f"{model.config.num_classes}")  # fmt: skip
+    except MotionFileError as error:
+        raise MotionFileError(error.path, f"the model directory is corrupt or incomplete: {error.problem}") from error
+    return PretrainedModel(model.to(device).eval(), normalizer, tuple(classes), config, training, directory)
+
+
+def _read_json(path: Path, kind: type, what: str) -> Any:
+    """The JSON value of a model directory's file, refused unless it is a `kind` (list or dict)."""
+    with reading(path, what):
+        value = json.loads(read_text(path, path.name))
+    if not isinstance(value, kind):
+        raise MotionFileError(path, f"must hold {what}, got a JSON {type(value).__name__}")
+    return value
 
 
 def load_default(device: str | torch.device = "cpu") -> DefaultModel:

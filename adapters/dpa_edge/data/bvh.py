@@ -5,6 +5,11 @@ of its rotation channels in the listed order (``Zrotation Xrotation Yrotation`` 
 angles in degrees; position channels replace the joint's offset (exporters put the first frame's root
 position in the root OFFSET, so adding both would double it). End Sites become channel-less joints named
 ``<parent>_End``. BVH carries no unit: `unit_scale` gives metres per file unit (centimetres: 0.01).
+
+A malformed file is refused with `dpa_edge.readers.MotionFileError` naming the file (or `origin`) and the
+problem: no HIERARCHY / MOTION, a block that ends early, unknown channels, joints nested deeper than
+`MAX_DEPTH`, a 'Frames:' count that the lines do not hold, no frames, non-numbers, NaN or infinite values.
+Memory follows the lines the file holds, never a count it declares.
 """
 
 from __future__ import annotations
@@ -16,10 +21,14 @@ from pathlib import Path
 import torch
 
 from dpa_edge.data.motion import SourceMotion
+from dpa_edge.readers import MotionFileError, check_duration, read_text, reading
 from dpa_edge.rotations import axis_angle_to_matrix
 from dpa_edge.skeleton import Skeleton
 
-__all__ = ["parse_bvh", "read_bvh"]
+__all__ = ["MAX_DEPTH", "parse_bvh", "read_bvh"]
+
+MAX_DEPTH = 256
+"""The deepest joint nesting read (SMPL's is 8, CMU's 9): deeper is a corrupt file, not a skeleton."""
 
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _CHANNELS = {f"{axis}{kind}" for axis in "xyz" for kind in ("position", "rotation")}
@@ -41,36 +50,42 @@ class _Tokens:
 
     def next(self) -> str:
         if self.pos >= len(self.words):
-            raise ValueError(f"{self.origin}: the HIERARCHY section ends early")
+            raise MotionFileError(self.origin, "the HIERARCHY section ends early")
         self.pos += 1
         return self.words[self.pos - 1]
 
     def expect(self, word: str) -> None:
         got = self.next()
         if got.upper() != word.upper():
-            raise ValueError(f"{self.origin}: expected {word!r} in the HIERARCHY section, got {got!r}")
+            raise MotionFileError(self.origin, f"expected {word!r} in the HIERARCHY section, got {got[:40]!r}")
 
     def floats(self, count: int) -> tuple[float, ...]:
         words = [self.next() for _ in range(count)]
         try:
-            return tuple(float(w) for w in words)
+            values = tuple(float(w) for w in words)
         except ValueError:
-            raise ValueError(f"{self.origin}: expected {count} numbers, got {words}") from None
+            values = ()
+        if not all(math.isfinite(v) for v in values) or len(values) != count:
+            raise MotionFileError(self.origin, f"expected {count} finite numbers, got {[w[:20] for w in words]}")
+        return values
 
 
-def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[_Joint]) -> None:
+def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[_Joint], depth: int = 0) -> None:
     """Parse one ``{ OFFSET CHANNELS children }`` block into `joints` (depth first, parents first)."""
+    if depth > MAX_DEPTH:
+        raise MotionFileError(tokens.origin, f"joints nested deeper than {MAX_DEPTH} levels: not a skeleton")
     tokens.expect("{")
     tokens.expect("OFFSET")
     offset = tokens.floats(3)
     tokens.expect("CHANNELS")
     count_word = tokens.next()
     if not count_word.isdigit():
-        raise ValueError(f"{tokens.origin}: joint {name!r} has a non-integer channel count {count_word!r}")
+        raise MotionFileError(tokens.origin, f"joint {name!r} has a non-integer channel count {count_word[:20]!r}")
     channels = tuple(tokens.next().lower() for _ in range(int(count_word)))
     unknown = [c for c in channels if c not in _CHANNELS]
     if unknown:
-        raise ValueError(f"{tokens.origin}: joint {name!r} has unknown channels {unknown}; allowed {sorted(_CHANNELS)}")
+        raise MotionFileError(tokens.origin, f"joint {name!r} has unknown channels {unknown[:6]}; allowed "
+                                             f"{sorted(_CHANNELS)}")  # fmt: skip
     index = len(joints)
     joints.append(_Joint(name, parent, offset, channels))
     while True:
@@ -78,7 +93,7 @@ def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[_Joint]) 
         if word == "}":
             return
         if word.upper() == "JOINT":
-            _parse_joint(tokens, tokens.next(), index, joints)
+            _parse_joint(tokens, tokens.next(), index, joints, depth + 1)
         elif word.upper() == "END":
             tokens.expect("Site")
             tokens.expect("{")
@@ -86,29 +101,62 @@ def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[_Joint]) 
             joints.append(_Joint(f"{name}_End", index, tokens.floats(3), ()))
             tokens.expect("}")
         else:
-            raise ValueError(f"{tokens.origin}: unexpected {word!r} inside joint {name!r}")
+            raise MotionFileError(tokens.origin, f"unexpected {word[:40]!r} inside joint {name!r}")
+
+
+def _header_number(line: str, origin: str, kind: type[int] | type[float]) -> int | float:
+    """The number after the colon of a 'Frames:' or 'Frame Time:' line."""
+    label, _, text = line.partition(":")
+    try:
+        return kind(text.strip())
+    except ValueError:
+        what = "a whole number" if kind is int else "a number"
+        got = text.strip()[:40]
+        raise MotionFileError(origin, f"'{label.strip()}:' must be followed by {what}, got {got!r}") from None
 
 
 def _parse_motion(lines: list[str], num_channels: int, origin: str) -> tuple[torch.Tensor, float]:
     """Parse the MOTION section: (frames, channels) values and the frame time in seconds."""
     if len(lines) < 3 or not lines[1].lower().startswith("frames:") or not lines[2].lower().startswith("frame time:"):
-        raise ValueError(f"{origin}: the MOTION section must start with 'Frames:' and 'Frame Time:' lines")
-    declared = int(lines[1].split(":", 1)[1])
-    frame_time = float(lines[2].split(":", 1)[1])
+        raise MotionFileError(origin, "the MOTION section must start with 'Frames:' and 'Frame Time:' lines")
+    declared = _header_number(lines[1], origin, int)
+    frame_time = _header_number(lines[2], origin, float)
+    if declared < 0:
+        raise MotionFileError(origin, f"'Frames: {declared}' must not be negative")
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise ValueError(f"{origin}: 'Frame Time' must be a positive number of seconds, got {frame_time}")
-    rows = [line.split() for line in lines[3:] if line.strip()]
+        raise MotionFileError(origin, f"'Frame Time' must be a positive number of seconds, got {frame_time}")
+    rows = [line.split() for line in lines[3:] if line.strip()]  # what the file holds, whatever it declares
     bad = [i for i, row in enumerate(rows) if len(row) != num_channels]
     if bad:
-        raise ValueError(
-            f"{origin}: frame {bad[0]} has {len(rows[bad[0]])} values, the hierarchy declares {num_channels} channels"
+        raise MotionFileError(
+            origin, f"frame {bad[0]} has {len(rows[bad[0]])} values, the hierarchy declares {num_channels} channels"
         )
     # Some exporters declare one frame less than they write (Boxing_Toes.bvh: 3069 declared, 3070 written);
     # every complete frame is kept, a file shorter than declared is truncated and refused.
     if len(rows) < declared:
-        raise ValueError(f"{origin}: 'Frames: {declared}' declared but only {len(rows)} frame lines found")
-    values = torch.tensor([[float(v) for v in row] for row in rows], dtype=torch.float64)
+        raise MotionFileError(origin, f"'Frames: {declared}' declared but only {len(rows)} frame lines found")
+    if not rows:
+        raise MotionFileError(origin, "the MOTION section has no frames")
+    check_duration(origin, len(rows), frame_time)
+    try:
+        values = torch.tensor([[float(v) for v in row] for row in rows], dtype=torch.float64)
+    except ValueError:
+        frame = next(i for i, row in enumerate(rows) if not all(_is_number(v) for v in row))
+        word = next(v for v in rows[frame] if not _is_number(v))
+        raise MotionFileError(origin, f"frame {frame} holds {word[:20]!r}, not a number") from None
+    if not torch.isfinite(values).all():
+        frame = int(torch.nonzero(~torch.isfinite(values).all(dim=1))[0, 0])
+        raise MotionFileError(origin, f"frame {frame} holds NaN or infinite values")
     return values.reshape(len(rows), num_channels), frame_time
+
+
+def _is_number(word: str) -> bool:
+    """Whether `float` reads `word`."""
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
 
 
 def _euler_to_matrix(angles_deg: torch.Tensor, axes: list[str]) -> torch.Tensor:
@@ -131,19 +179,28 @@ def parse_bvh(text: str, unit_scale: float = 0.01, origin: str = "<bvh text>") -
 
     Returns:
         The motion, at the file's frame time.
+
+    Raises:
+        MotionFileError: for malformed text (module docstring), naming `origin`.
     """
     if not (math.isfinite(unit_scale) and unit_scale > 0):
         raise ValueError(f"`unit_scale` must be a positive number of metres per unit, got {unit_scale}")
+    with reading(origin, "a BVH file"):
+        return _parse(text, unit_scale, origin)
+
+
+def _parse(text: str, unit_scale: float, origin: str) -> SourceMotion:
+    """`parse_bvh` once `unit_scale` is checked."""
     head, sep, tail = text.partition("MOTION")
     words = head.split()
     if not sep or not words or words[0].upper() != "HIERARCHY":
-        raise ValueError(f"{origin}: not a BVH file (expected 'HIERARCHY' ... 'MOTION')")
+        raise MotionFileError(origin, "not a BVH file (expected 'HIERARCHY' ... 'MOTION')")
     tokens = _Tokens(words[1:], origin)
     tokens.expect("ROOT")
     joints: list[_Joint] = []
     _parse_joint(tokens, tokens.next(), -1, joints)
     if any(c.endswith("position") for j in joints[1:] for c in j.channels):
-        raise ValueError(f"{origin}: only the root may have position channels")
+        raise MotionFileError(origin, "only the root may have position channels")
     num_channels = sum(len(j.channels) for j in joints)
     values, frame_time = _parse_motion(("MOTION" + tail).splitlines(), num_channels, origin)
     frames = values.shape[0]
@@ -162,6 +219,10 @@ def parse_bvh(text: str, unit_scale: float = 0.01, origin: str = "<bvh text>") -
         for i, channel in enumerate(joint.channels):
             if channel.endswith("position"):
                 translations[:, index, "xyz".index(channel[0])] = block[:, i] * unit_scale
+    finite = torch.isfinite(rotations).flatten(1).all(dim=1) & torch.isfinite(translations).flatten(1).all(dim=1)
+    if not finite.all():
+        frame = int(torch.nonzero(~finite)[0, 0])
+        raise MotionFileError(origin, f"frame {frame} holds values too large for rotations or positions")
     skeleton = Skeleton(
         tuple(j.name for j in joints), tuple(j.parent for j in joints), tuple(map(tuple, offsets.tolist()))
     )
@@ -170,8 +231,11 @@ def parse_bvh(text: str, unit_scale: float = 0.01, origin: str = "<bvh text>") -
 
 
 def read_bvh(path: str | Path, unit_scale: float = 0.01) -> SourceMotion:
-    """Read a BVH file (see `parse_bvh`); a missing file raises FileNotFoundError naming it."""
+    """Read a BVH file (see `parse_bvh`); a missing file raises FileNotFoundError naming it.
+
+    Raises:
+        FileNotFoundError: no such file.
+        MotionFileError: an empty, oversized or malformed file (`parse_bvh`).
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"BVH file not found: {path}")
-    return parse_bvh(path.read_text(encoding="utf-8", errors="replace"), unit_scale, origin=str(path))
+    return parse_bvh(read_text(path, "BVH file"), unit_scale, origin=str(path))

@@ -1,0 +1,420 @@
+"""`MotionTransitionPipeline`: class-to-class motion transitions as a diffusers ``DiffusionPipeline``.
+
+The pipeline is what ``dpa-motion transition`` runs (`dpa_edge.cli.generate_transition` calls it): EDGE's own
+long-form sampler (`dpa_edge.sampling.edge_sampling_preset`) drives the model, stepped by the pipeline's
+scheduler, and only the mixing weights differ between methods (`dpa_edge.cli.METHODS`). Its registered
+components are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
+`dpa_guidance.presets.edge_scheduler`); the normaliser, the class names and the training record of the model
+folder (`dpa_edge.pretrained`) are attributes.
+
+``save_pretrained(DIR)`` writes diffusers' layout: ``DIR/model_index.json``, ``DIR/scheduler/`` and ``DIR/model/``,
+the last a complete model folder of the project's layout (weights, ``config.json``, ``normalizer.safetensors``,
+``classes.json``, ``training.json``), so ``DIR/model`` also loads with `dpa_edge.pretrained.load_pretrained` and
+``dpa-motion --model``. `MotionTransitionPipeline.from_pretrained` reads such a folder, a model folder of the
+project's layout, or (with no argument) the shipped default model.
+
+Example::
+
+    pipe = MotionTransitionPipeline.from_pretrained()
+    out = pipe("everyday", "dance", num_segments=4, num_inference_steps=20,
+               generator=torch.Generator().manual_seed(0))
+    out.joints.shape  # (T, J, 3)
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import operator
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from diffusers import DiffusionPipeline, SchedulerMixin
+from diffusers.utils import BaseOutput
+
+from dpa_edge.assembly import AssembledMotion, assemble_motion
+from dpa_edge.cli import (
+    DEFAULT_GUIDANCE_SCALE,
+    DEFAULT_STEPS,
+    METHODS,
+    Transition,
+    UsageError,
+    _check_counts,
+    _check_stream,
+    _streamed,
+    class_id,
+    load_motion_model,
+    make_guidance,
+    resolve_segments,
+)
+from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
+from dpa_edge.model import DanceDecoder
+from dpa_edge.pretrained import PretrainedModel
+from dpa_edge.readers import read_text, reading
+from dpa_edge.representation import MinMaxNormalizer, num_joints_from_features, sampler_root_channels
+from dpa_edge.sampling import DEFAULT_STITCHING, edge_sampling_preset, null_condition
+from dpa_edge.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
+from dpa_guidance import SamplingPreset
+from dpa_guidance.conversions import resolve_prediction_type
+from dpa_guidance.guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
+from dpa_guidance.presets import edge_scheduler
+
+__all__ = ["OUTPUT_TYPES", "MotionTransitionOutput", "MotionTransitionPipeline"]
+
+OUTPUT_TYPES = ("npz", "joints")
+"""``"npz"``: the joints plus the assembled motion and the `Transition` record (what `dpa_edge.export` and
+`dpa_edge.cli.write_transition` save); ``"joints"``: the joint positions (and the per-step records) only."""
+
+ClassRef = str | int
+"""A class by name, or by the model's class id."""
+
+
+@dataclass
+class MotionTransitionOutput(BaseOutput):
+    """What `MotionTransitionPipeline` returns (``None`` fields are left out of the dict and of ``to_tuple()``).
+
+    Attributes:
+        joints: (T, J, 3) joint positions of the whole motion (Z-up, metres).
+        weights: (steps, K) every segment's mixing weight at every step (of the window that committed it, when
+            streamed).
+        timesteps: (steps,) the scheduler's timesteps.
+        energy: (steps,) control energy per step; ``None`` for a streamed run (its records are per window).
+        overlap_cost: (steps,) overlap cost per step; ``None`` when streamed.
+        objective: (steps,) the objective per step; ``None`` when streamed.
+        motion: with ``output_type="npz"``: the assembled motion (features, rotations, root, joints, fps).
+        transition: with ``output_type="npz"``: the `dpa_edge.cli.Transition` record, e.g. for
+            ``write_motion(path, out.motion, out.transition.records())`` or ``write_transition(path, out.transition)``.
+    """
+
+    joints: torch.Tensor
+    weights: torch.Tensor
+    timesteps: torch.Tensor
+    energy: torch.Tensor | None = None
+    overlap_cost: torch.Tensor | None = None
+    objective: torch.Tensor | None = None
+    motion: AssembledMotion | None = None
+    transition: Transition | None = None
+
+
+class MotionTransitionPipeline(DiffusionPipeline):
+    """Long-range motion transitions from one class to another (or along a timeline of classes) with M-DPA.
+
+    Args:
+        model: a class-conditioned `DanceDecoder` (a registered component).
+        scheduler: EDGE's DDIM (`dpa_guidance.presets.edge_scheduler`) or another scheduler for an x0 (``"sample"``)
+            model (a registered component).
+        normalizer: the model's `MinMaxNormalizer` (required; optional in the signature only because diffusers
+            takes an ``__init__``'s required arguments for its components).
+        classes: the class names in id order (required, one per class of the model).
+        train_config: the `TrainConfig` the model was trained with (written to ``training.json`` on saving;
+            required by `save_pretrained`).
+        metadata: the rest of the training record (``training.json`` without its ``config``).
+
+    Attributes:
+        normalizer, classes, train_config, metadata: as given.
+        directory: the model folder it was loaded from (None when built from its parts).
+    """
+
+    model_cpu_offload_seq = "model"
+
+    def __init__(
+        self,
+        model: DanceDecoder,
+        scheduler: SchedulerMixin,
+        normalizer: MinMaxNormalizer | None = None,
+        classes: Sequence[str] | None = None,
+        train_config: TrainConfig | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        _check_parts(model, scheduler, normalizer, classes)
+        self.register_modules(model=model, scheduler=scheduler)
+        self.normalizer = normalizer
+        self.classes = tuple(classes)
+        self.train_config = train_config
+        self.metadata = dict(metadata or {})
+        self.directory: Path | None = None
+
+    # ------------------------------------------------------------------------------------ loading and saving
+
+    @classmethod
+    def from_motion_model(cls, motion_model: PretrainedModel,
+                          scheduler: SchedulerMixin | None = None) -> MotionTransitionPipeline:  # fmt: skip
+        """The pipeline of a loaded model folder (`dpa_edge.cli.load_motion_model`), its model shared, not copied.
+
+        Args:
+            motion_model: the loaded model folder.
+            scheduler: the scheduler (default a new `dpa_guidance.presets.edge_scheduler`).
+        """
+        pipeline = cls(motion_model.model, edge_scheduler() if scheduler is None else scheduler,
+                       motion_model.normalizer, motion_model.classes, motion_model.config, motion_model.metadata)
+        pipeline.directory = Path(motion_model.directory)
+        return pipeline
+
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike | None = None) -> MotionTransitionPipeline:
+        """Load the shipped default model (``None``), a model folder, or a folder written by `save_pretrained`.
+
+        A folder with a ``model_index.json`` is read as `save_pretrained` wrote it (its scheduler included);
+        any other folder must be a model folder of `dpa_edge.pretrained`'s layout (EDGE's scheduler is used).
+
+        Raises:
+            UsageError: naming the folder: it does not exist, lacks or has corrupt files (the loader's own messages,
+                `dpa_edge.cli.load_motion_model`), holds another pipeline, or holds a feature-conditioned model.
+        """
+        if path is not None and (Path(path) / "model_index.json").is_file():
+            return cls._from_saved(Path(path))
+        return cls.from_motion_model(load_motion_model(path))
+
+    @classmethod
+    def _from_saved(cls, directory: Path) -> MotionTransitionPipeline:
+        """Read a folder that `save_pretrained` wrote."""
+        index_path = directory / "model_index.json"
+        try:
+            with reading(index_path, "a JSON pipeline index"):
+                index = json.loads(read_text(index_path, "pipeline index"))
+                name = index.get("_class_name")
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        if name != cls.__name__:
+            held = f"a {name}" if name else "no pipeline class"
+            raise UsageError(f"{str(directory)!r} holds {held} (model_index.json), not a {cls.__name__}")
+        motion_model = load_motion_model(directory / "model")
+        try:
+            library, class_name = index["scheduler"]
+            scheduler_class = getattr(importlib.import_module(library), class_name)
+            scheduler = scheduler_class.from_pretrained(directory, subfolder="scheduler")
+        except Exception as error:  # a missing, malformed or unknown scheduler entry or file: name the folder
+            raise UsageError(f"cannot load the scheduler of the pipeline in {str(directory)!r}: {error}") from error
+        return cls.from_motion_model(motion_model, scheduler)
+
+    def save_pretrained(self, save_directory: str | os.PathLike) -> Path:
+        """Write the pipeline to `save_directory` (module docstring) for `from_pretrained`; returns the folder.
+
+        Raises:
+            ValueError: the pipeline has no `train_config` (``training.json`` needs one).
+        """
+        if self.train_config is None:
+            raise ValueError("cannot save a pipeline without `train_config`: a model folder's training.json holds "
+                             "the TrainConfig it was trained with")
+        directory = Path(save_directory)
+        super().save_pretrained(directory, safe_serialization=True)
+        model_dir = directory / "model"  # completed into a model folder of the project's layout
+        self.normalizer.save_pretrained(model_dir)
+        (model_dir / CLASSES_FILE).write_text(json.dumps(list(self.classes), indent=2) + "\n")
+        training = {"config": self.train_config.to_dict(), **self.metadata}
+        (model_dir / TRAINING_FILE).write_text(json.dumps(training, indent=2) + "\n")
+        return directory
+
+    @property
+    def motion_model(self) -> PretrainedModel:
+        """The pipeline's model, normaliser, class names and training record as a `PretrainedModel`."""
+        return PretrainedModel(self.model, self.normalizer, self.classes, self.train_config, self.metadata,
+                               self.directory)  # fmt: skip
+
+    # ---------------------------------------------------------------------------------------------- sampling
+
+    def __call__(
+        self,
+        source: ClassRef | None = None,
+        target: ClassRef | None = None,
+        num_segments: int | None = None,
+        guidance: str | TransitionGuidance | None = None,
+        num_inference_steps: int = DEFAULT_STEPS,
+        generator: torch.Generator | None = None,
+        timeline: Sequence[tuple[ClassRef, int]] | None = None,
+        continue_from: Clip | str | Path | None = None,
+        output_type: str = "npz",
+        return_dict: bool = True,
+        *,
+        guidance_scale: float | str | None = None,
+        lam: float | None = None,
+        stitching: str | None = None,
+        trust_region: float | None = None,
+        window_segments: int | None = None,
+        commit_segments: int = 1,
+    ) -> MotionTransitionOutput | tuple:
+        """Sample one transition (what ``dpa-motion transition`` does, with the same options).
+
+        Args:
+            source: the class the motion starts in, by name or id (None with `timeline`).
+            target: the class it ends in (None with `timeline`).
+            num_segments: K >= 2 segments of the model's length, overlapping by half; None: 6
+                (`dpa_edge.cli.DEFAULT_SEGMENTS`), or with `timeline` its last index + 1 (the only number allowed).
+            guidance: a method name of `dpa_edge.cli.METHODS` (built by `dpa_edge.cli.make_guidance` with
+                `guidance_scale`, `lam`, `stitching`, `trust_region`), or a guider (`ControlEnergyGuidance`,
+                `ScheduleGuidance`) used as configured; None: ``"mdpa"`` with the CLI's defaults.
+            num_inference_steps: denoising steps >= 1.
+            generator: seeds the initial and per-step noise: ``torch.Generator().manual_seed(s)`` gives the output
+                of ``dpa-motion transition --seed s``; None draws a seed from torch's global generator. The
+                recorded seed is the generator's ``initial_seed()``.
+            timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
+                0 = s_0 < s_1 < ... (`dpa_guidance.timeline`): the motion passes through every class in turn.
+            continue_from: a `dpa_edge.continuation.Clip` or its file (``.npz``, ``.pkl``, ``.bvh``): its last frames
+                (up to one segment) are known frames, and the motion starts with them on the clip's root path;
+                the final residual of the known frames fades into the next ``overlap`` generated frames (L/2 = 15
+                for the shipped model; `dpa_edge.continuation.clip_known_frames`), so the junction continues it.
+            output_type: one of `OUTPUT_TYPES`: ``"npz"`` (with the assembled motion and the `Transition` record)
+                or ``"joints"``.
+            return_dict: return a `MotionTransitionOutput` (else its ``to_tuple()``).
+            guidance_scale: CFG weight (or ``"edge_ramp"``) of a named method (default 2).
+            lam: weight of the overlap cost of a named method; None keeps the evaluation's.
+            stitching: how the segments' predictions join (`dpa_guidance.stitching`) for a named method
+                (default `dpa_edge.sampling.DEFAULT_STITCHING`).
+            trust_region: M-DPA's radius around the ramp for ``"mdpa"``; None keeps the evaluation's (0.2).
+            window_segments: stream the sequence window by window (`LongRangeSampler.stream`) with windows of this
+                many segments (>= 2); None samples all K segments together.
+            commit_segments: segments committed per window when streaming, 1 .. window_segments - 1.
+
+        Progress bars follow ``set_progress_bar_config(disable=True)``.
+
+        Raises:
+            UsageError (a ValueError): an unknown output type, class or method (naming the valid choices), a bad
+                timeline or count, or the guider options given with a guider object.
+        """
+        if output_type not in OUTPUT_TYPES:
+            raise UsageError(f"unknown output_type {output_type!r}; choose one of: {', '.join(OUTPUT_TYPES)}")
+        if generator is None:
+            generator = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ()).item()))
+        transition = self._transition(
+            source, target, num_segments, guidance, num_inference_steps, generator, timeline, continue_from,
+            guidance_scale, lam, stitching, trust_region, window_segments, commit_segments,
+        )  # fmt: skip
+        output = _output(transition, output_type)
+        return output if return_dict else output.to_tuple()
+
+    def _transition(self, source: ClassRef | None, target: ClassRef | None, num_segments: int | None,
+                    guidance: str | TransitionGuidance | None, num_inference_steps: int, generator: torch.Generator,
+                    timeline: Sequence[tuple[ClassRef, int]] | None, continue_from: Clip | str | Path | None,
+                    guidance_scale: float | str | None, lam: float | None, stitching: str | None,
+                    trust_region: float | None, window_segments: int | None, commit_segments: int) -> Transition:
+        """Sample one transition and return its `Transition` record (the body of `__call__`)."""
+        source, target = self._class_name(source), self._class_name(target)
+        if timeline is not None:
+            timeline = [(self._class_name(name), index) for name, index in timeline]
+        num_segments = resolve_segments(source, target, timeline, num_segments)
+        _check_counts(num_segments, num_inference_steps)
+        _check_stream(window_segments, commit_segments, continue_from is not None)
+        motion_model = self.motion_model
+        if timeline is None:
+            conditions = {"source": torch.tensor(class_id(motion_model, source)),
+                          "target": torch.tensor(class_id(motion_model, target))}  # fmt: skip
+        else:
+            conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index)
+                                       for name, index in timeline]}  # fmt: skip
+            source, target = timeline[0][0], timeline[-1][0]
+        guider, method = _guidance(guidance, guidance_scale, lam, stitching, trust_region)
+        model = self.model
+        preset = self._sampling_preset()
+        sampler = preset.sampler
+        known, clip_frames = None, None
+        if continue_from is not None:
+            clip = continue_from if isinstance(continue_from, Clip) else read_clip(continue_from)
+            clip_frames = clip_features(clip, num_joints_from_features(model.config.nfeats), sampler.segment_length)
+            known = clip_known_frames(clip_frames, self.normalizer, num_segments, sampler.segment_length,
+                                      sampler.overlap)  # fmt: skip
+        progress = not getattr(self, "_progress_bar_config", {}).get("disable", False)
+        common = dict(null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats,
+                      guidance=guider, num_inference_steps=num_inference_steps, eta=preset.eta, generator=generator,
+                      progress=progress, **conditions)  # fmt: skip
+        start = time.perf_counter()
+        result, streamed = None, None
+        if window_segments is None:
+            result = sampler.sample(known=known, **common)
+            segments = result.segments[0]
+        else:
+            committed = list(sampler.stream(window_segments=window_segments, commit_segments=commit_segments, **common))
+            segments, streamed = _streamed(committed, window_segments, commit_segments, sampler.scheduler.timesteps)
+        wall_time = time.perf_counter() - start
+        segments = self.normalizer.unnormalize(segments.to(torch.float32))
+        if clip_frames is not None:
+            segments = continue_clip(segments, clip_frames, sampler.overlap)
+        motion = assemble_motion(segments, sampler.overlap)
+        config = guider.config
+        return Transition(motion, result, method, source, target, self.classes, generator.initial_seed(),
+                          sampler.segment_length, sampler.overlap, config.guidance_scale, config.lam, wall_time,
+                          None if timeline is None else tuple((name, int(index)) for name, index in timeline),
+                          None if continue_from is None else clip.source,
+                          0 if clip_frames is None else clip_frames.shape[0], streamed,
+                          getattr(config, "trust_region", None), config.stitching,
+                          continuation_blend_frames=0 if known is None else known.blend_frames)  # fmt: skip
+
+    def _sampling_preset(self) -> SamplingPreset:
+        """EDGE's sampling preset for the model (a new one per call), stepped by the pipeline's scheduler."""
+        preset = edge_sampling_preset(self.model, root_channels=sampler_root_channels(self.normalizer))
+        preset.sampler.prediction_type = resolve_prediction_type(self.scheduler, preset.sampler.prediction_type)
+        preset.sampler.scheduler = self.scheduler
+        return preset
+
+    def _class_name(self, value: ClassRef | None) -> str | None:
+        """A class given by name (returned as is: `dpa_edge.cli.class_id` checks it) or by id (its name)."""
+        if value is None or isinstance(value, str):
+            return value
+        if isinstance(value, bool) or not hasattr(value, "__index__"):
+            raise UsageError(f"a class must be a name or an id, got {value!r}")
+        index = operator.index(value)
+        if not 0 <= index < len(self.classes):
+            listed = ", ".join(f"{i}: {name}" for i, name in enumerate(self.classes))
+            raise UsageError(f"unknown class id {index}; the model's classes are: {listed}")
+        return self.classes[index]
+
+
+def _check_parts(model: object, scheduler: object, normalizer: MinMaxNormalizer | None,
+                 classes: Sequence[str] | None) -> None:  # fmt: skip
+    """Refuse a model, scheduler, normaliser and class names that do not make a transition pipeline."""
+    if not isinstance(model, DanceDecoder):
+        raise TypeError(f"`model` must be a dpa_edge DanceDecoder, got {type(model).__name__}")
+    if not model.is_class_conditional:
+        raise ValueError("`model` is conditioned on features, not on classes: the pipeline needs a class model")
+    resolve_prediction_type(scheduler, "sample")  # the model predicts x0: the scheduler must step x0 predictions
+    if not isinstance(normalizer, MinMaxNormalizer):
+        raise TypeError(f"`normalizer` must be the model's MinMaxNormalizer, got {type(normalizer).__name__}")
+    if normalizer.num_channels != model.config.nfeats:
+        raise ValueError(f"`normalizer` has {normalizer.num_channels} channels, the model {model.config.nfeats}")
+    if classes is None or isinstance(classes, str) or not all(isinstance(c, str) for c in classes):
+        raise TypeError(f"`classes` must be the class names in id order, got {classes!r}")
+    if len(classes) != model.config.num_classes or len(set(classes)) != len(classes):
+        raise ValueError(f"`classes` must be {model.config.num_classes} distinct names (the model's classes), "
+                         f"got {list(classes)}")
+
+
+def _guidance(guidance: str | TransitionGuidance | None, guidance_scale: float | str | None, lam: float | None,
+              stitching: str | None, trust_region: float | None) -> tuple[TransitionGuidance, str]:
+    """The guider and its method name: built from a method name (`make_guidance`) or given."""
+    if guidance is None or isinstance(guidance, str):
+        method = "mdpa" if guidance is None else guidance
+        scale = DEFAULT_GUIDANCE_SCALE if guidance_scale is None else guidance_scale
+        return make_guidance(method, scale, lam, stitching or DEFAULT_STITCHING, trust_region), method
+    if not isinstance(guidance, TransitionGuidance):
+        raise TypeError(f"`guidance` must be a method name (one of {', '.join(METHODS)}) or a guider "
+                        f"(ControlEnergyGuidance, ScheduleGuidance), got {type(guidance).__name__}")
+    given = [name for name, value in (("guidance_scale", guidance_scale), ("lam", lam), ("stitching", stitching),
+                                      ("trust_region", trust_region)) if value is not None]  # fmt: skip
+    if given:
+        raise UsageError(f"{', '.join(given)} configure a named method: set them on the guider itself")
+    return guidance, _method_name(guidance)
+
+
+def _method_name(guider: TransitionGuidance) -> str:
+    """The `METHODS` name of a guider (``"mdpa"``, ``"mdpa-adam"``, a schedule's name), else its class name."""
+    if isinstance(guider, ControlEnergyGuidance):
+        return "mdpa" if guider.config.solver == "exact" else f"mdpa-{guider.config.solver}"
+    if isinstance(guider, ScheduleGuidance):
+        return str(guider.config.schedule)
+    return type(guider).__name__
+
+
+def _output(transition: Transition, output_type: str) -> MotionTransitionOutput:
+    """The pipeline's output of a transition: with the motion and the record for ``"npz"``."""
+    result, npz = transition.result, output_type == "npz"
+    records = {} if result is None else {"energy": result.energy[:, 0], "overlap_cost": result.overlap_cost[:, 0],
+                                         "objective": result.objective[:, 0]}  # fmt: skip
+    timesteps = transition.streamed.timesteps if result is None else result.timesteps
+    return MotionTransitionOutput(joints=transition.motion.joints, weights=transition.weights, timesteps=timesteps,
+                                  **records, motion=transition.motion if npz else None,
+                                  transition=transition if npz else None)  # fmt: skip
