@@ -28,15 +28,16 @@ from scipy.stats import spearmanr
 from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs
 
 from dpa_edge import evaluate
+from dpa_edge.methods import DEFAULT_MDPA, DIAGNOSTIC_METHODS, SCHEDULE_METHODS
 
-SCHEDULES = ("linear", "sigmoid", "sine", "step", "mdpa")
+SCHEDULES = (*SCHEDULE_METHODS, *DIAGNOSTIC_METHODS, "mdpa")
 FIDS = ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")
-OVERLAP_ONLY = {**evaluate.DEFAULT_MDPA, "energy_weight": 0.0}
+OVERLAP_ONLY = {**DEFAULT_MDPA, "energy_weight": 0.0}
 RUNS = {  # name -> (hold_target, methods, M-DPA knobs)
-    "paper pins": (1, SCHEDULES, evaluate.DEFAULT_MDPA),
+    "paper pins": (1, SCHEDULES, DEFAULT_MDPA),
     "paper pins, overlap cost only": (1, ("mdpa",), OVERLAP_ONLY),
     # step's weights (0, 1, 1, ...) are the same under both pins: run once.
-    "target held 2 segments": (2, tuple(m for m in SCHEDULES if m != "step"), evaluate.DEFAULT_MDPA),
+    "target held 2 segments": (2, tuple(m for m in SCHEDULES if m != "step"), DEFAULT_MDPA),
 }
 
 

@@ -24,8 +24,9 @@ from pathlib import Path
 from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs
 
 from dpa_edge import evaluate
+from dpa_edge.methods import DEFAULT_MDPA, SCHEDULE_METHODS
 
-METHODS = ("linear", "sigmoid", "sine", "mdpa")
+METHODS = (*SCHEDULE_METHODS, "mdpa")
 SOURCES = ("everyday", "dance")
 
 
@@ -47,7 +48,7 @@ def run(bundle, windows, classifier, fine_classifier, num_clips: int, sources: t
     if not evaluate.process_state().is_main_process:
         return None
     config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
-              "num_segments": evaluate.CompareConfig().num_segments, "mdpa": evaluate.DEFAULT_MDPA,
+              "num_segments": evaluate.CompareConfig().num_segments, "mdpa": DEFAULT_MDPA,
               "seconds": time.perf_counter() - start}
     return {"config": config, "rows": rows}
 

@@ -23,11 +23,12 @@ import torch
 
 from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
+from dpa_edge.methods import DEFAULT_MDPA, SCHEDULE_METHODS
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_guidance.stitching import STITCHINGS
 
 SWEEP_SEED = 1_000_000
-BASELINES = ("linear", "sigmoid", "sine")
+BASELINES = SCHEDULE_METHODS
 BASE = {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
 # ``default`` is ControlEnergyGuidance's own defaults; one knob at a time around it, plus trust=none (the global
 # minimiser, which docs/method.md explains can collapse the transition).
@@ -45,10 +46,10 @@ SETTINGS = {
     "prior=sine:0.3": {**BASE, "trust_region": None, "prior_weight": 0.3, "reference_schedule": "sine"},
     "prior=sine:3": {**BASE, "trust_region": None, "prior_weight": 3.0, "reference_schedule": "sine"},
     # The evaluation's knobs, and the junction cost on top of them (the seamless issue).
-    "evaluation": dict(evaluate.DEFAULT_MDPA),
-    "junction=1": {**evaluate.DEFAULT_MDPA, "junction_weight": 1.0},
-    "junction=10": {**evaluate.DEFAULT_MDPA, "junction_weight": 10.0},
-    "junction=100": {**evaluate.DEFAULT_MDPA, "junction_weight": 100.0},
+    "evaluation": dict(DEFAULT_MDPA),
+    "junction=1": {**DEFAULT_MDPA, "junction_weight": 1.0},
+    "junction=10": {**DEFAULT_MDPA, "junction_weight": 10.0},
+    "junction=100": {**DEFAULT_MDPA, "junction_weight": 100.0},
 }
 KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_prob_start", "target_prob_end",
         "rise_frames", "rise_frames_median", "rise_pairs", "per_pair", "max_drop", "monotone", "transition_rate",

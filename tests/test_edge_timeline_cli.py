@@ -36,6 +36,30 @@ def test_segments_may_repeat_the_timelines_count(capsys, model_dir, tmp_path):
     assert np.load(out)["weights"].shape == (2, 3)
 
 
+def test_a_timeline_of_classes_is_spaced_over_the_segments(capsys, model_dir, tmp_path):
+    out = tmp_path / "t.npz"
+    code = cli.main(timeline_args(model_dir, out, "--timeline", "everyday,dance,martial", "--segments", 5))
+    assert code == 0, capsys.readouterr().err
+    assert str(np.load(out)["timeline"]) == "everyday:0,dance:2,martial:4"  # as `dpa-motion compare` spaces them
+    assert cli.timeline_arg("everyday,dance,martial") == [("everyday", 0), ("dance", 3), ("martial", 5)]  # K = 6
+
+
+def test_the_timeline_syntax_and_its_messages_are_the_same_in_compare(capsys):
+    from dpa_edge import evaluate
+
+    assert evaluate.parse_timeline_arg("everyday, dance,martial") == (("everyday", "dance", "martial"), None)
+    assert evaluate.parse_timeline_arg("everyday:0,dance:4") == (("everyday", "dance"), (0, 4))
+    for bad in ("everyday0,dance:2", "everyday,,dance", "everyday:0,dance:x", "everyday"):
+        with pytest.raises(cli.UsageError) as error:
+            cli.timeline_arg(bad)
+        with pytest.raises(SystemExit):
+            evaluate.build_parser().parse_args(["--timeline", bad])
+        message = str(error.value).removeprefix("--timeline ")
+        assert f"argument --timeline: {message}" in capsys.readouterr().err
+    with pytest.raises(cli.UsageError, match="7 classes for 6 segments"):
+        cli.timeline_arg(",".join(["everyday", "dance"] * 3 + ["martial"]))
+
+
 def test_parse_timeline_reads_class_segment_pairs():
     assert cli.parse_timeline("everyday:0,dance:4,martial:8") == [("everyday", 0), ("dance", 4), ("martial", 8)]
     assert cli.format_timeline(cli.parse_timeline(" a:0 , b:3 ")) == "a:0,b:3"

@@ -25,6 +25,7 @@ import torch
 from diffusers.utils import CONFIG_NAME, SAFETENSORS_WEIGHTS_NAME
 from safetensors import safe_open
 
+from dpa_edge.checks import check_choice
 from dpa_edge.model import DanceDecoder
 from dpa_edge.readers import MotionFileError, read_text, reading
 from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
@@ -73,8 +74,7 @@ def load_edge_checkpoint(
     Returns:
         ``(model, normalizer)``, the model in eval mode on the CPU.
     """
-    if which not in _STATE_DICT_KEYS:
-        raise ValueError(f"`which` must be one of {sorted(_STATE_DICT_KEYS)}, got {which!r}")
+    check_choice("which", which, sorted(_STATE_DICT_KEYS))
     checkpoint = _read_checkpoint(Path(path))
     state_dict = checkpoint[_STATE_DICT_KEYS[which]]
     if not isinstance(state_dict, dict):

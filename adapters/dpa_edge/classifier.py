@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from diffusers import ConfigMixin, ModelMixin
 from diffusers.configuration_utils import register_to_config
 from torch import nn
 
-from dpa_edge.data.windows import WindowSet, mirror_windows
+from dpa_edge.data.windows import WindowSet, cut_windows, mirror_windows
 from dpa_edge.representation import FPS, MinMaxNormalizer, features_to_positions
 from dpa_edge.skeleton import SMPL_JOINT_NAMES, forward_kinematics
 
@@ -46,6 +47,7 @@ __all__ = [
     "rise_length",
     "sequence_probabilities",
     "target_probability",
+    "load_classifier",
     "train_classifier",
     "transition_metrics",
     "window_positions",
@@ -418,3 +420,31 @@ def transition_metrics(target_curves: np.ndarray, source_start: np.ndarray, cent
         "curve": mean_curve.tolist(),
         "curve_centres": np.asarray(centres, dtype=np.float64).tolist(),
     }
+
+
+def load_classifier(directory: str | Path | None, train_windows: WindowSet | None = None,
+                    seed: int = 0, frames: int | None = None) -> MotionClassifier:
+    """The classifier saved in `directory`, else one trained on `train_windows` (saved there when given).
+
+    Args:
+        directory: a `MotionClassifier.save_pretrained` folder, or None.
+        train_windows: the training split, used when `directory` holds no classifier.
+        seed: the training seed.
+        frames: train on the windows cut into pieces of this many frames (`cut_windows`; the fine instrument);
+            a loaded classifier must have been trained on such windows.
+
+    Returns:
+        The classifier, in eval mode.
+    """
+    if directory is not None and (Path(directory) / "config.json").is_file():
+        classifier = MotionClassifier.from_pretrained(directory).eval()
+        if frames is not None and classifier.config.window != frames:
+            raise ValueError(f"the classifier in {directory} was trained on {classifier.config.window}-frame "
+                             f"windows, not {frames}: pass its length or another folder")
+        return classifier
+    if train_windows is None:
+        raise ValueError(f"no classifier in {directory} and no `train_windows` to train one")
+    classifier = train_classifier(train_windows if frames is None else cut_windows(train_windows, frames), seed=seed)
+    if directory is not None:
+        classifier.save_pretrained(directory)
+    return classifier

@@ -4,12 +4,12 @@ Subcommands: ``classes``, ``transition``, ``compare`` (evaluation, `dpa_edge.eva
 (`dpa_edge.train`) and ``demo``. Sampling is EDGE's own long-form sampler (`edge_sampling_preset`: DDIM,
 cosine schedule, eta 1, overlap L/2, eps re-derived from the clipped x0) with the model's segment length;
 only the mixing weights differ between methods. ``transition`` goes from ``--source`` to ``--target`` or along
-a ``--timeline`` of classes at segment indices (``everyday:0,dance:4,martial:8``), and may ``--continue-from`` a
-motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames) or ``--stream W`` a long
-sequence window by window (`LongRangeSampler.stream`: one window's memory and time per segment). Mistakes a
-person can make (an unknown class, method or file type, a bad model directory or clip, a malformed timeline,
-fewer than 2 segments, 0 steps, a window under 2 segments) end with a message, a non-zero exit code and no
-output file.
+a ``--timeline`` of classes (`dpa_edge.timelines`: at segment indices, ``everyday:0,dance:4,martial:8``, or evenly
+spaced, ``everyday,dance,martial``), and may ``--continue-from`` a motion clip (`dpa_edge.continuation`: the
+output starts with the clip's last frames) or ``--stream W`` a long sequence window by window
+(`LongRangeSampler.stream`: one window's memory and time per segment). Mistakes a person can make (an unknown
+class, method or file type, a bad model directory or clip, a malformed timeline, fewer than 2 segments, 0 steps,
+a window under 2 segments) end with a message, a non-zero exit code and no output file.
 """
 
 from __future__ import annotations
@@ -38,10 +38,13 @@ from dpa_edge.export import (
     write_motion,
     write_video,
 )
+from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, make_guidance
+from dpa_edge.methods import check_method as _check_method_name
+from dpa_edge.options import add_model_option, add_quiet_option, add_seed_option
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.sampling import DEFAULT_STITCHING
+from dpa_edge.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_guidance import SampleResult, StreamedSegment
-from dpa_guidance.guidance import TransitionGuidance
 from dpa_guidance.stitching import STITCHINGS, overlap_add
 from dpa_guidance.timeline import check_timeline_indices
 
@@ -62,22 +65,15 @@ __all__ = [
     "format_timeline",
     "parse_timeline",
     "resolve_segments",
+    "timeline_arg",
 ]
-
-METHODS = ("mdpa", "mdpa-adam", "linear", "sigmoid", "sine")
-"""``mdpa``: M-DPA with the exact solver; ``mdpa-adam``: the paper's 20 Adam steps; the rest: fixed schedules.
-All are built as `dpa_edge.evaluate` builds them, so the CLI's methods are the evaluated ones."""
-
-METHOD_TITLES = {"mdpa": "M-DPA", "mdpa-adam": "M-DPA (Adam)", "linear": "Linear", "sigmoid": "Sigmoid",
-                 "sine": "Sine"}  # fmt: skip
 
 DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
 """Subcommands whose parser and main live in another module, imported only when used."""
 
 DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
 
-DEFAULT_SEGMENTS, DEFAULT_STEPS, DEFAULT_GUIDANCE_SCALE = 6, 50, 2.0
-TIMELINE_EXAMPLE = "everyday:0,dance:4,martial:8"
+DEFAULT_SEGMENTS, DEFAULT_STEPS = 6, 50
 
 
 class UsageError(ValueError):
@@ -92,12 +88,10 @@ def load_motion_model(directory: str | Path | None = None) -> PretrainedModel:
     """
     hint = " (the shipped model is missing: reinstall dpa-guidance, or pass --model DIR)" if directory is None else ""
     directory = DEFAULT_MODEL_DIR if directory is None else Path(directory)
-    if not directory.is_dir():
-        raise UsageError(f"model directory {str(directory)!r} does not exist{hint}")
     try:
         loaded = load_pretrained(directory)
     except (FileNotFoundError, ValueError) as error:  # these name the directory already
-        raise UsageError(str(error)) from None
+        raise UsageError(f"{error}{hint if not directory.is_dir() else ''}") from None
     except Exception as error:  # a corrupt file fails in many ways (JSON, safetensors, shapes): name the directory
         raise UsageError(f"cannot load the model in {str(directory)!r}: {error}") from error
     if not loaded.model.is_class_conditional:
@@ -113,31 +107,11 @@ def class_id(motion_model: PretrainedModel, name: str) -> int:
 
 
 def check_method(method: str) -> str:
-    """`method` if it is one of `METHODS`, else a UsageError listing them."""
-    if method not in METHODS:
-        raise UsageError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
-    return method
-
-
-def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SCALE, lam: float | None = None,
-                  stitching: str = DEFAULT_STITCHING, trust_region: float | None = None) -> TransitionGuidance:
-    """The guidance of a method name, with the evaluation's settings (`dpa_edge.evaluate.DEFAULT_MDPA`).
-
-    Args:
-        method: one of `METHODS`.
-        guidance_scale: CFG weight (or ``"edge_ramp"``).
-        lam: weight of the overlap cost; ``None`` keeps the evaluation's.
-        stitching: `dpa_guidance.stitching.STITCHINGS` (default `DEFAULT_STITCHING`; ``"copy"``: EDGE's).
-        trust_region: the exact solver's radius around the ramp; ``None`` keeps the evaluation's (0.2), ``<= 0``
-            is none.
-    """
-    from dpa_edge.evaluate import DEFAULT_MDPA
-    from dpa_edge.evaluate import make_guidance as evaluation_guidance
-
-    knobs = dict(DEFAULT_MDPA) if lam is None else {**DEFAULT_MDPA, "lam": lam}
-    if trust_region is not None:
-        knobs["trust_region"] = trust_region if trust_region > 0 else None
-    return evaluation_guidance(check_method(method), guidance_scale, knobs, stitching)
+    """`method` if it is one of `METHODS` (`dpa_edge.methods.check_method`), else a UsageError listing them."""
+    try:
+        return _check_method_name(method)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
 
 
 @dataclass(frozen=True)
@@ -225,28 +199,17 @@ class Transition:
         }  # fmt: skip
 
 
-def parse_timeline(text: str) -> list[tuple[str, int]]:
-    """``"everyday:0,dance:4"`` -> ``[("everyday", 0), ("dance", 4)]``; a UsageError if it is malformed.
+def timeline_arg(text: str, num_segments: int | None = None) -> list[tuple[str, int]]:
+    """``--timeline`` as waypoints (`dpa_edge.timelines.parse_timeline`); a UsageError if it is malformed.
 
-    Only the syntax is checked here: class names by `class_id`, the indices by the core's
-    `dpa_guidance.timeline.check_timeline_indices` (first 0, strictly increasing, last K - 1).
+    ``CLASS,CLASS,...`` is spaced over `num_segments` (``--segments``; None: `DEFAULT_SEGMENTS`).
+
+    Only the syntax is checked here: class names by `class_id`, the indices by `resolve_segments`.
     """
-    waypoints = []
-    for entry in text.split(","):
-        name, colon, index = entry.strip().rpartition(":")
-        if not (colon and name.strip() and index.strip().isdigit()):
-            raise UsageError(f"--timeline entry {entry.strip()!r} must be CLASS:SEGMENT with a segment number >= 0, "
-                             f"e.g. {TIMELINE_EXAMPLE}")
-        waypoints.append((name.strip(), int(index)))
-    if len(waypoints) < 2:
-        raise UsageError(f"--timeline needs at least 2 waypoints (CLASS:SEGMENT, comma-separated, e.g. "
-                         f"{TIMELINE_EXAMPLE}), got {text!r}")
-    return waypoints
-
-
-def format_timeline(timeline: Sequence[tuple[str, int]]) -> str:
-    """``[("everyday", 0), ("dance", 4)]`` -> ``"everyday:0,dance:4"`` (the inverse of `parse_timeline`)."""
-    return ",".join(f"{name}:{index}" for name, index in timeline)
+    try:
+        return parse_timeline(text, DEFAULT_SEGMENTS if num_segments is None else num_segments)
+    except ValueError as error:
+        raise UsageError(f"--timeline {error}") from None
 
 
 def resolve_segments(source: str | None, target: str | None, timeline: Sequence[tuple[str, int]] | None,
@@ -305,7 +268,7 @@ def generate_transition(
         num_inference_steps: DDIM steps >= 1.
         seed: seeds the initial and per-step noise (same seed, same noise for every method).
         guidance_scale: CFG weight (or ``"edge_ramp"``).
-        lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.evaluate.DEFAULT_MDPA`).
+        lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.methods.DEFAULT_MDPA`).
         progress: show a progress bar.
         timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
             0 = s_0 < s_1 < ... (`dpa_guidance.timeline`); the motion passes through every class in turn.
@@ -403,7 +366,7 @@ def _cmd_transition(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise UsageError(str(error)) from None
     check_method(args.method)  # refuse an unknown method, layout or clip before loading anything
-    timeline = None if args.timeline is None else parse_timeline(args.timeline)
+    timeline = None if args.timeline is None else timeline_arg(args.timeline, args.segments)
     _check_counts(resolve_segments(args.source, args.target, timeline, args.segments), args.steps)
     _check_stream(args.stream, args.commit, args.continue_from is not None)
     try:  # a missing, unsupported or malformed clip (MotionFileError): the message names the file
@@ -585,17 +548,17 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``dpa-motion`` argument parser."""
     parser = argparse.ArgumentParser(prog="dpa-motion", description="Long-range motion transitions with M-DPA.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    model_help = "model directory (default: the shipped model)"
 
     classes = commands.add_parser("classes", help="list the model's classes, one per line")
-    classes.add_argument("--model", type=Path, help=model_help)
+    add_model_option(classes)
     classes.set_defaults(run=_cmd_classes)
 
     transition = commands.add_parser("transition", help="sample a source-to-target transition and save it")
     transition.add_argument("--source", help="class the motion starts in")
     transition.add_argument("--target", help="class the motion ends in")
     transition.add_argument("--timeline", help=f"instead of --source/--target, classes at segments: CLASS:SEGMENT,... "
-                                               f"from segment 0, increasing (e.g. {TIMELINE_EXAMPLE})")
+                                               f"from segment 0, increasing (e.g. {TIMELINE_EXAMPLE}), or "
+                                               "CLASS,CLASS,... evenly spaced over --segments")
     transition.add_argument("--segments", type=int, help=f"segments K (default {DEFAULT_SEGMENTS}; with --timeline "
                                                          "its last segment + 1)")
     transition.add_argument("--continue-from", metavar="CLIP",
@@ -603,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  "last frames")  # fmt: skip
     transition.add_argument("--method", default="mdpa", help=f"one of {', '.join(METHODS)} (default %(default)s)")
     transition.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="denoising steps (default %(default)s)")
-    transition.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
+    add_seed_option(transition)
     transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
                             help="CFG weight, or edge_ramp (default %(default)s)")  # fmt: skip
     transition.add_argument("--lam", type=float, help="weight of the overlap cost (default: the evaluation's)")
@@ -618,8 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  "one window, for long sequences); the output has no per-step energy records")
     transition.add_argument("--commit", type=int, default=1, metavar="C",
                             help="with --stream: segments kept per window, 1 .. W - 1 (default %(default)s)")
-    transition.add_argument("--model", type=Path, help=model_help)
-    transition.add_argument("--quiet", action="store_true", help="no progress bars or messages")
+    add_model_option(transition)
+    add_quiet_option(transition)
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
     transition.set_defaults(run=_cmd_transition)
 
@@ -629,9 +592,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="everyday-to-dance with M-DPA and Sine: video, plots, files, table")
     demo.add_argument("--out", default="demo_output", help="output directory (default %(default)s)")
     demo.add_argument("--quick", action="store_true", help="fewer steps and segments (for CI)")
-    demo.add_argument("--model", type=Path, help=model_help)
-    demo.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
-    demo.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_model_option(demo)
+    add_seed_option(demo)
+    add_quiet_option(demo, "no progress bars (the table and the list of files are still printed)")
     demo.set_defaults(run=_cmd_demo)
 
     view = commands.add_parser("view", help="write one self-contained HTML page that plays motions side by side")

@@ -45,6 +45,7 @@ from pathlib import Path
 import torch
 
 from dpa_edge.assembly import chain_roots
+from dpa_edge.checks import check_choice
 from dpa_edge.data.bvh import read_bvh
 from dpa_edge.data.loaders import AIST_FPS, aist_root_positions, safe_load_pickle
 from dpa_edge.data.resample import frame_times_from_rate, resample
@@ -193,8 +194,7 @@ def clip_features(clip: Clip, num_joints: int, frames: int) -> torch.Tensor:
 
     A 22-joint clip gets identity hands for a 24-joint model, a 24-joint clip loses them for a 22-joint one.
     """
-    if num_joints not in _SMPL_JOINT_COUNTS:
-        raise ValueError(f"`num_joints` must be one of {_SMPL_JOINT_COUNTS} (SMPL), got {num_joints}")
+    check_choice("num_joints", num_joints, _SMPL_JOINT_COUNTS)  # SMPL's
     if int(frames) < MIN_CLIP_FRAMES:
         raise ValueError(f"`frames` must be >= {MIN_CLIP_FRAMES}, got {frames}")
     rotations, root = clip.rotations[-int(frames):], clip.root[-int(frames):]

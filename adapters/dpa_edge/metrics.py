@@ -30,6 +30,7 @@ import numpy as np
 from scipy import linalg
 from scipy.spatial.distance import pdist
 
+from dpa_edge.checks import check_choice
 from dpa_edge.skeleton import SMPL_JOINT_NAMES
 
 __all__ = [
@@ -163,12 +164,6 @@ def _as_features(value: Any, name: str) -> np.ndarray:
     return features
 
 
-def _check_choice(value: Any, name: str, choices: tuple[Any, ...]) -> None:
-    """Refuse `value` unless it is one of `choices`."""
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"`{name}` must be one of {choices}, got {value!r}")
-
-
 def _check_positive(value: Any, name: str) -> float:
     """`value` as a positive finite float."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 < value < np.inf:
@@ -199,7 +194,7 @@ def to_feature_frame(positions: Any, up: str = "z") -> np.ndarray:
     Returns:
         (..., T, J, 3) float64 positions, Y-up, with the root of frame 0 at the origin.
     """
-    _check_choice(up, "up", SOURCE_UP_AXES)
+    check_choice("up", up, SOURCE_UP_AXES)
     array = _as_array(positions, "positions")
     if array.ndim < 3 or array.shape[-1] != 3 or 0 in array.shape[-3:-1]:
         raise ValueError(f"`positions` must be (..., T, J, 3) joint positions, got shape {array.shape}")
@@ -261,8 +256,8 @@ def kinetic_features(
     Returns:
         (3J,) float64 array ``[h_0, v_0, e_0, h_1, ...]``.
     """
-    _check_choice(up_axis, "up_axis", UP_AXES)
-    _check_choice(acceleration, "acceleration", ACCELERATIONS)
+    check_choice("up_axis", up_axis, UP_AXES)
+    check_choice("acceleration", acceleration, ACCELERATIONS)
     frame_time = _check_positive(frame_time, "frame_time")
     window = _check_count(sliding_window, "sliding_window", 0)
     positions = _as_positions(positions, min_frames=3)
@@ -436,8 +431,8 @@ def extract_features(
     Returns:
         ``(kinetic, geometric)``: (D_k,) and (D_m,) for one clip, (N, D_k) and (N, D_m) for a batch.
     """
-    _check_choice(feature_set, "feature_set", FEATURE_SETS)
-    _check_choice(acceleration, "acceleration", ACCELERATIONS)
+    check_choice("feature_set", feature_set, FEATURE_SETS)
+    check_choice("acceleration", acceleration, ACCELERATIONS)
     fps = _check_positive(fps, "fps")
     array = _as_array(positions, "positions")
     if array.ndim == 3:

@@ -2,7 +2,7 @@
 
 The pipeline is what ``dpa-motion transition`` runs (`dpa_edge.cli.generate_transition` calls it): EDGE's own
 long-form sampler (`dpa_edge.sampling.edge_sampling_preset`) drives the model, stepped by the pipeline's
-scheduler, and only the mixing weights differ between methods (`dpa_edge.cli.METHODS`). Its registered
+scheduler, and only the mixing weights differ between methods (`dpa_edge.methods.METHODS`). Its registered
 components are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
 `dpa_guidance.presets.edge_scheduler`); the normaliser, the class names and the training record of the model
 folder (`dpa_edge.pretrained`) are attributes.
@@ -39,20 +39,19 @@ from diffusers.utils import BaseOutput
 
 from dpa_edge.assembly import AssembledMotion, assemble_motion
 from dpa_edge.cli import (
-    DEFAULT_GUIDANCE_SCALE,
     DEFAULT_STEPS,
-    METHODS,
     Transition,
     UsageError,
     _check_counts,
     _check_stream,
     _streamed,
+    check_method,
     class_id,
     load_motion_model,
-    make_guidance,
     resolve_segments,
 )
 from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
+from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
 from dpa_edge.model import DanceDecoder
 from dpa_edge.pretrained import PretrainedModel
 from dpa_edge.readers import read_text, reading
@@ -246,7 +245,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
             target: the class it ends in (None with `timeline`).
             num_segments: K >= 2 segments of the model's length, overlapping by half; None: 6
                 (`dpa_edge.cli.DEFAULT_SEGMENTS`), or with `timeline` its last index + 1 (the only number allowed).
-            guidance: a method name of `dpa_edge.cli.METHODS` (built by `dpa_edge.cli.make_guidance` with
+            guidance: a method name of `dpa_edge.methods.METHODS` (built by `dpa_edge.methods.make_guidance` with
                 `guidance_scale`, `lam`, `stitching`, `trust_region`), or a guider (`ControlEnergyGuidance`,
                 `ScheduleGuidance`) used as configured; None: ``"mdpa"`` with the CLI's defaults.
             num_inference_steps: denoising steps >= 1.
@@ -389,7 +388,8 @@ def _guidance(guidance: str | TransitionGuidance | None, guidance_scale: float |
     if guidance is None or isinstance(guidance, str):
         method = "mdpa" if guidance is None else guidance
         scale = DEFAULT_GUIDANCE_SCALE if guidance_scale is None else guidance_scale
-        return make_guidance(method, scale, lam, stitching or DEFAULT_STITCHING, trust_region), method
+        return make_guidance(check_method(method), scale, stitching=stitching or DEFAULT_STITCHING, lam=lam,
+                             trust_region=trust_region), method
     if not isinstance(guidance, TransitionGuidance):
         raise TypeError(f"`guidance` must be a method name (one of {', '.join(METHODS)}) or a guider "
                         f"(ControlEnergyGuidance, ScheduleGuidance), got {type(guidance).__name__}")

@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from dpa_edge.checkpoint import load_model_with_normalizer
+from dpa_edge.checks import check_choice
 from dpa_edge.model import DanceDecoder
 from dpa_edge.readers import MotionFileError, read_text, reading
 from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
@@ -50,9 +51,7 @@ class PretrainedModel:
 
     def class_id(self, name: str) -> int:
         """The model's id of class `name`."""
-        if name not in self.classes:
-            raise ValueError(f"`name` must be one of {list(self.classes)}, got {name!r}")
-        return self.classes.index(name)
+        return self.classes.index(check_choice("name", name, list(self.classes)))
 
 
 DefaultModel = PretrainedModel
@@ -70,11 +69,13 @@ def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -
         A `PretrainedModel`, the model in eval mode on `device`.
 
     Raises:
-        FileNotFoundError: a file of `MODEL_FILES` is missing (all are listed).
+        FileNotFoundError: the directory does not exist, or a file of `MODEL_FILES` is missing (all are listed).
         MotionFileError: naming the corrupt file (empty, truncated, not JSON / safetensors, NaN weights, the
             wrong content) and saying the directory is corrupt or incomplete.
     """
     directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"model directory {str(directory)!r} does not exist")
     missing = [name for name in MODEL_FILES if not (directory / name).is_file()]
     if missing:
         raise FileNotFoundError(f"{directory} is not a dpa_edge model directory: missing {missing} "

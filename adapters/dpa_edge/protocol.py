@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dpa_edge.data.windows import WindowSet
+from dpa_edge.timelines import spaced_segments
 from dpa_guidance.timeline import check_timeline_indices
 
 __all__ = [
@@ -91,7 +92,7 @@ def timeline_waypoints(names: Sequence[str], num_segments: int, segments: Sequen
         names: the classes in order (repeats allowed, e.g. a return to the source).
         num_segments: K.
         segments: the waypoint segments (0 first, K - 1 last, strictly increasing); default
-            ``round_half_up(j (K - 1) / (J - 1))``.
+            ``round_half_up(j (K - 1) / (J - 1))`` (`dpa_edge.timelines.spaced_segments`).
         classes: the model's class names; given, unknown names are refused (listing them).
 
     Raises:
@@ -108,7 +109,7 @@ def timeline_waypoints(names: Sequence[str], num_segments: int, segments: Sequen
         raise ValueError(f"unknown timeline class(es) {unknown}; the model's classes are: {', '.join(classes)}")
     J = len(names)
     if segments is None:
-        segments = [(2 * j * (K - 1) + J - 1) // (2 * (J - 1)) for j in range(J)]
+        segments = spaced_segments(J, K)
     if len(segments) != J:
         raise ValueError(f"`timeline_segments` must give one segment per class ({J}), got {list(segments)}")
     return list(zip(names, check_timeline_indices(list(segments), K)))

@@ -12,14 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EXTRA_ROWS", "LABELS", "format_table", "plot_figures", "plot_seam_profile", "plot_seams", "write_json"]
+from dpa_edge.methods import EXTRA_ROWS, LABELS, MDPA_METHODS
 
-LABELS = {"ground_truth": "Ground Truth", "linear": "Linear", "sigmoid": "Sigmoid", "sine": "Sine",
-          "step": "Step (hard switch)",
-          "mdpa": "M-DPA (exact)", "mdpa-adam": "M-DPA (Adam, paper)",
-          "mdpa-timeline": "M-DPA timeline", "mdpa-continuation": "M-DPA continuation"}
-EXTRA_ROWS = ("mdpa-timeline", "mdpa-continuation")
-"""The optional rows (`CompareConfig.timeline`, `CompareConfig.continuation`): M-DPA, exact solver."""
+__all__ = ["EXTRA_ROWS", "LABELS", "format_table", "plot_figures", "plot_seam_profile", "plot_seams", "write_json"]
 
 _COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m", "Div_m"),
             ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
@@ -137,7 +132,7 @@ def plot_figures(results: dict, directory: str | Path) -> list[Path]:
 
 def _plot_weights(plt, methods: dict):
     """Mean optimised weight of every segment over the denoising steps (paper Fig. 4)."""
-    solvers = [m for m in ("mdpa", "mdpa-adam") if m in methods]
+    solvers = [m for m in MDPA_METHODS if m in methods]
     if not solvers:
         return None
     figure, axes = plt.subplots(1, len(solvers), figsize=(5 * len(solvers), 3.5), squeeze=False)
@@ -152,7 +147,7 @@ def _plot_weights(plt, methods: dict):
 
 def _plot_energy(plt, methods: dict):
     """Raw control energy per denoising step, Sine against M-DPA (paper Fig. 5)."""
-    shown = [m for m in ("sine", "mdpa", "mdpa-adam") if m in methods]
+    shown = [m for m in ("sine", *MDPA_METHODS) if m in methods]
     if not shown:
         return None
     figure, axis = plt.subplots(figsize=(5, 3.5))

@@ -39,6 +39,7 @@ from diffusers import DDPMScheduler
 from tqdm.auto import tqdm
 
 from dpa_edge.checkpoint import load_model_with_normalizer, save_model_with_normalizer
+from dpa_edge.checks import check_choice
 from dpa_edge.data import (
     WindowSet,
     dataset_windows,
@@ -93,11 +94,6 @@ _STREAM_EPOCH, _STREAM_STEP, _STREAM_DROPOUT, _STREAM_BALANCED = 1, 2, 3, 4
 def _check_int(name: str, value: Any, minimum: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"`{name}` must be an integer >= {minimum}, got {value!r}")
-
-
-def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"`{name}` must be one of {list(choices)}, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,9 +175,9 @@ class TrainConfig:
                 _check_int(name, getattr(self, name), minimum=1)
         if self.epochs is None and self.max_steps is None:
             raise ValueError("one of `epochs` and `max_steps` must be set, got both None")
-        _check_choice("dataset", self.dataset, DATASETS)
-        _check_choice("optimizer", self.optimizer, OPTIMIZERS)
-        _check_choice("mixed_precision", self.mixed_precision, MIXED_PRECISION)
+        check_choice("dataset", self.dataset, list(DATASETS))
+        check_choice("optimizer", self.optimizer, list(OPTIMIZERS))
+        check_choice("mixed_precision", self.mixed_precision, list(MIXED_PRECISION))
         for name in ("dropout", "cond_drop_prob", "ema_decay"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"`{name}` must be in [0, 1), got {getattr(self, name)!r}")
@@ -256,9 +252,7 @@ PRESETS: dict[str, TrainConfig] = {
 
 def preset(name: str) -> TrainConfig:
     """The named preset config (`PRESETS`)."""
-    if name not in PRESETS:
-        raise ValueError(f"`config` must be one of {sorted(PRESETS)}, got {name!r}")
-    return PRESETS[name]
+    return PRESETS[check_choice("config", name, sorted(PRESETS))]
 
 
 def steps_per_epoch(num_windows: int, batch_size: int) -> int:

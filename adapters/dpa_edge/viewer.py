@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 
 from dpa_edge.export import atomic_output
+from dpa_edge.methods import METHOD_TITLES
+from dpa_edge.representation import FPS
 from dpa_edge.skeleton import skeleton_for_joints
 
 __all__ = [
@@ -57,8 +59,8 @@ __all__ = [
 MotionSource = str | Path | Mapping[str, Any]
 """A generated motion: the path of its ``.npz``, or a mapping with the same keys."""
 
-DEFAULT_FPS = 30
-"""Frame rate of a motion without ``fps`` (EDGE's)."""
+DEFAULT_FPS = FPS
+"""Frame rate of a motion without ``fps`` (EDGE's, `dpa_edge.representation.FPS`)."""
 
 JOINT_SCALE = 0.001
 """Metres per embedded unit: joints are rounded to millimetres."""
@@ -219,10 +221,6 @@ def _method_title(method: str | None) -> str | None:
     """The CLI's display name of a method (``mdpa`` -> ``M-DPA``), or the name itself."""
     if method is None:
         return None
-    try:
-        from dpa_edge.cli import METHOD_TITLES  # at call time: the CLI imports this module lazily
-    except ImportError:
-        return method
     return METHOD_TITLES.get(method, method)
 
 

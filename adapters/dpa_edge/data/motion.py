@@ -6,12 +6,10 @@ from dataclasses import dataclass
 
 import torch
 
+from dpa_edge.representation import FPS  # the frame rate of every clip the package returns (EDGE's, the paper's)
 from dpa_edge.skeleton import Skeleton
 
 __all__ = ["FPS", "MotionClip", "SourceMotion"]
-
-FPS = 30
-"""The frame rate of every clip the package returns (EDGE's and the paper's)."""
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from dpa_edge.checks import check_choice
 from dpa_edge.data.catalog import CLASSES, NEIGHBOURS, SOURCE_CLASS
 from dpa_edge.data.embedded import embedded_clips
 from dpa_edge.data.motion import MotionClip
@@ -272,8 +273,7 @@ def embedded_windows(
     Returns:
         The windows; `WindowSet.classes` lists the classes left after merging.
     """
-    if split not in SPLITS:
-        raise ValueError(f"`split` must be one of {SPLITS}, got {split!r}")
+    check_choice("split", split, SPLITS)
     clips = embedded_clips() if clips is None else clips
     parts, kept, merged = _embedded_plan(clips, window, stride, wrap_seconds, min_train_windows)
     return _stack_windows(parts[split], window, stride, kept, merged)
@@ -331,8 +331,7 @@ def dataset_windows(
     seed: int = 0,
 ) -> WindowSet:
     """Windows of a real data set (AIST++, AMASS) with the paper's settings: 150 frames, stride 15, 80/20."""
-    if split not in SPLITS:
-        raise ValueError(f"`split` must be one of {SPLITS}, got {split!r}")
+    check_choice("split", split, SPLITS)
     parts = dict(zip(SPLITS, sequence_split(clips, train_fraction, seed)))
     classes = sorted({clip.label for clip in clips})
     return _stack_windows(parts[split], window, stride, classes, {})

@@ -1,0 +1,30 @@
+"""Argument checks shared by the adapter's modules (the core keeps its own, `dpa_guidance.guidance`)."""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from typing import Any, TypeVar
+
+__all__ = ["check_choice"]
+
+T = TypeVar("T")
+
+
+def check_choice(name: str, value: T, choices: Collection[Any]) -> T:
+    """`value` if it is one of `choices`, else a ValueError naming the argument, the valid choices and the value.
+
+    Args:
+        name: the argument's name, as the caller knows it (``"split"``, ``"feature_set"``).
+        value: what was given.
+        choices: the valid values, shown in the message as given (a tuple, a sorted list).
+
+    Returns:
+        `value`.
+    """
+    try:
+        valid = value in choices
+    except (TypeError, ValueError):  # an unhashable value, or an array (whose comparison has no single truth)
+        valid = False
+    if not valid:
+        raise ValueError(f"`{name}` must be one of {choices!r}, got {value!r}")
+    return value
