@@ -13,11 +13,13 @@ the rest of the sequence (per sequence; median and worst over pairs and seeds); 
 the seam velocity jumps in the data's frame-to-frame jumps; ``PJ`` / ``AUJ``, FlowMDM's peak jerk and area under
 the jerk in 30-frame windows centred on the seams (m / frame^3), AUJ against the real clips' level ``c``.
 
-    OMP_NUM_THREADS=1 python benchmarks/seams.py --seeds 4 --out benchmarks/results/seams
+    python benchmarks/seams.py --seeds 4 --stitchings crossfade                  # every method, the default
+    python benchmarks/seams.py --seeds 4 --stitchings copy average crossfade-linear crossfade \
+        --methods mdpa sine linear --name seams_stitchings                       # the stitchings side by side
 
 (every (method, stitching, pair) is one sample() call of a batch of ``--seeds`` sequences, generator seeded 0).
 
-writes ``seams.json`` and ``seams.md`` (and prints the table).
+writes ``benchmarks/results/NAME.json`` and ``NAME.md`` (and prints the table).
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ import torch
 
 from dpa_edge.assembly import assemble_motion
 from dpa_edge.classifier import window_positions
-from dpa_edge.cli import DEFAULT_SEGMENTS, METHODS, class_id, load_motion_model, make_guidance
+from dpa_edge.cli import DEFAULT_SEGMENTS, class_id, load_motion_model
 from dpa_edge.data import embedded_windows
+from dpa_edge.methods import METHODS, make_guidance
 from dpa_edge.protocol import (
     area_under_jerk,
     jerk_curve,
@@ -44,10 +47,9 @@ from dpa_edge.protocol import (
     seam_metrics,
     velocity_jumps,
 )
-from dpa_edge.representation import sampler_root_channels
+from dpa_edge.representation import FPS, sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 
-FPS = 30
 STITCHINGS = {"copy": ("copy", "cosine"), "average": ("average", "cosine"),
               "crossfade-linear": ("crossfade", "linear"), "crossfade": ("crossfade", "cosine")}
 SOURCE = "everyday"
@@ -109,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--stitchings", nargs="+", choices=list(STITCHINGS), default=list(STITCHINGS))
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/seams"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--name", default="seams", help="the output files' stem (default %(default)s)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     motion_model = load_motion_model(None)
@@ -143,9 +146,9 @@ def main(argv: list[str] | None = None) -> int:
               "real_clips": int(real.shape[0]), "gt_windows": int(gt.shape[0]), "jerk_level": level,
               "seconds": time.perf_counter() - start}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "seams.json").write_text(json.dumps({"config": config, "rows": rows}, indent=1))
+    (args.out / f"{args.name}.json").write_text(json.dumps({"config": config, "rows": rows}, indent=1))
     table = _markdown(config, rows)
-    (args.out / "seams.md").write_text(table)
+    (args.out / f"{args.name}.md").write_text(table)
     print(table)
     return 0
 

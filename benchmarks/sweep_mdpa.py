@@ -7,10 +7,12 @@ stays gradual: the mean target-probability curve rises (10% -> 90%) over at leas
 linear schedule's and is monotone within the tolerance; among admissible settings the one with the lowest
 mean of FID_k and FID_m relative to the best heuristic on each (Linear, Sigmoid, Sine) wins.
 
-    python benchmarks/sweep_mdpa.py --num-clips 100 --classifier benchmarks/results/classifier
+    python benchmarks/sweep_mdpa.py --num-clips 100
 
-writes ``benchmarks/results/sweep_mdpa.json`` and ``benchmarks/results/sweep_mdpa.md`` (``torchrun
---nproc_per_node P benchmarks/sweep_mdpa.py ...`` shards the generation over P CPU processes).
+writes ``benchmarks/results/sweep_mdpa{,_crossfade}.{json,md}`` (the other stitchings and guidance scales:
+``benchmarks/diagnostics/results/sweep_mdpa_{average,g<scale>}.*``) (``torchrun
+--nproc_per_node P benchmarks/sweep_mdpa.py ...`` shards the generation over P CPU processes). The
+classifier is the shipped one (`dpa_edge.classifier.DEFAULT_CLASSIFIER_DIR`) unless ``--classifier DIR``.
 """
 
 from __future__ import annotations
@@ -143,13 +145,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--num-clips", type=int, default=100)
     parser.add_argument("--model", type=Path, help="model folder (default: the shipped default)")
-    parser.add_argument("--classifier", type=Path, help="classifier folder (loaded, or trained and saved)")
+    parser.add_argument("--classifier", type=Path, default=evaluate.DEFAULT_CLASSIFIER_DIR,
+                        help="classifier folder (loaded, or trained and saved; default: the shipped one)")
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
     parser.add_argument("--stitching", choices=STITCHINGS, default=DEFAULT_STITCHING,
                         help="of every row (writes sweep_mdpa_average.* for 'average')")
     parser.add_argument("--guidance-scale", type=float, default=2.0,
                         help="one CFG weight for every row (EDGE's 2; other values write sweep_mdpa_g<value>.*)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--out", type=Path,
+                        help="output folder (default: benchmarks/results for the validation sweeps under copy and "
+                             "crossfade at scale 2, benchmarks/diagnostics/results for the other stitchings/scales)")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
     if not args.guidance_scale > 0:
@@ -158,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
                    args.stitching, args.guidance_scale)
     if result is None:
         return 0
+    validation = args.stitching in ("copy", "crossfade") and args.guidance_scale == 2.0
+    if args.out is None:
+        args.out = Path(__file__).parent / ("results" if validation else "diagnostics/results")
     args.out.mkdir(parents=True, exist_ok=True)
     stem = "sweep_mdpa" + ("" if args.stitching == "copy" else f"_{args.stitching}")
     stem += "" if args.guidance_scale == 2.0 else f"_g{args.guidance_scale:g}"

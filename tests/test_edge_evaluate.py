@@ -415,3 +415,17 @@ def test_waypoint_recognition_reads_the_segment_and_its_own_frames():
     assert points[0] == {"class": "long", "segment": 0, "probability": 1.0, "argmax_fraction": 1.0,
                          "probability_own": 0.0, "argmax_fraction_own": 0.0}
     assert points[1]["probability"] == 0.0 and points[1]["argmax_fraction_own"] == 1.0
+
+
+def test_the_command_line_defaults_to_the_shipped_classifiers():
+    parser = evaluate.build_parser()
+    classes = ("everyday", "dance")
+    folder, fine, use_fine = evaluate.classifier_folders(parser.parse_args([]), 30, classes)
+    assert (folder, fine, use_fine) == (evaluate.DEFAULT_CLASSIFIER_DIR, evaluate.DEFAULT_FINE_CLASSIFIER_DIR, True)
+    for directory, window in ((folder, 30), (fine, 10)):
+        loaded = evaluate.load_classifier(directory, frames=window)
+        assert loaded.config.window == window and set(classes) <= set(loaded.classes)
+    no_fine = parser.parse_args(["--fine-classifier", "none"])
+    assert evaluate.classifier_folders(no_fine, 30, classes)[1:] == (None, False)
+    # a model or window the shipped ones do not fit trains its own (None), as without them
+    assert evaluate.classifier_folders(parser.parse_args(["--fine-frames", "5"]), 20, classes)[:2] == (None, None)

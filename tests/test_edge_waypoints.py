@@ -2,7 +2,7 @@
 
 Samples one timeline everyday -> martial -> climb (segments 0, 3, 6 of K = 7) with the adapter's EDGE sampler
 (DDIM, eta 1, overlap L/2, hard stitching) and M-DPA's defaults, decodes each waypoint segment (the model's
-normaliser, FK) and asks the shipped motion classifier (``benchmarks/results/classifier``) which class it is.
+normaliser, FK) and asks the shipped motion classifier (``dpa_edge/pretrained/classifier``) which class it is.
 Works with an absolute-root or a root-velocity model (`sampler_root_channels`).
 
 What is asserted, honestly: the classifier is given a waypoint segment's own frames, its last L - o, which its
@@ -14,18 +14,16 @@ reads 15-frame held-out windows nearly as well as 30-frame ones (balanced accura
 recall is 0.34 on both, so a martial segment read as martial is a strong signal).
 """
 
-from pathlib import Path
-
 import pytest
 import torch
 
-from dpa_edge.classifier import MotionClassifier
+from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
 from dpa_edge.pretrained import load_default
 from dpa_edge.representation import features_to_positions, sampler_root_channels
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 from dpa_guidance import ControlEnergyGuidance
 
-CLASSIFIER_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "classifier"
+CLASSIFIER_DIR = DEFAULT_CLASSIFIER_DIR
 TIMELINE = (("everyday", 0), ("martial", 3), ("climb", 6))
 NUM_SEGMENTS, BATCH, STEPS, SEED = 7, 8, 25, 0
 MIN_RECOGNISED = BATCH // 2 + 1

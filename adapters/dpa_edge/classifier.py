@@ -18,6 +18,11 @@ input noise; it runs in about a minute and a half on one CPU core.
 
 Saved the diffusers way (``config.json`` + safetensors, no pickle) with `save_pretrained` /
 `from_pretrained`; the standardisation statistics are buffers, the class names are configuration.
+
+Two ship with `dpa_edge`, beside the default model: `DEFAULT_CLASSIFIER_DIR` (``pretrained/classifier``, the
+30-frame instrument of the evaluation's transition metrics, ``train_classifier(embedded_windows("train"),
+seed=0)``, its held-out accuracy in ``accuracy.json``) and `DEFAULT_FINE_CLASSIFIER_DIR`
+(``pretrained/classifier_10f``, the fine instrument: the same training on 10-frame pieces, ``frames=10``).
 """
 
 from __future__ import annotations
@@ -37,6 +42,8 @@ from dpa_edge.representation import FPS, MinMaxNormalizer, features_to_positions
 from dpa_edge.skeleton import SMPL_JOINT_NAMES, forward_kinematics
 
 __all__ = [
+    "DEFAULT_CLASSIFIER_DIR",
+    "DEFAULT_FINE_CLASSIFIER_DIR",
     "MotionClassifier",
     "accuracy",
     "MIN_RISE",
@@ -52,6 +59,11 @@ __all__ = [
     "transition_metrics",
     "window_positions",
 ]
+
+DEFAULT_CLASSIFIER_DIR = Path(__file__).with_name("pretrained") / "classifier"
+"""The shipped motion classifier of the transition metrics (30-frame windows, the embedded data's classes)."""
+DEFAULT_FINE_CLASSIFIER_DIR = Path(__file__).with_name("pretrained") / "classifier_10f"
+"""The shipped fine transition instrument (the same classifier trained on 10-frame pieces)."""
 
 _LHIP, _RHIP = SMPL_JOINT_NAMES.index("lhip"), SMPL_JOINT_NAMES.index("rhip")
 KERNEL_SIZE = 5

@@ -17,18 +17,20 @@ and the same seeds, segments and stitching for every method. The protocol:
   from FK joint positions (`dpa_edge.metrics`; every FID is printed with its counts), the classifier's
   transition curves, the seams' velocity jumps and shape, control energy per denoising step.
 
-Protocol options for diagnosis (`benchmarks/results/compare_held_target.md`): ``hold_target=2``
+Protocol options for diagnosis (`benchmarks/diagnostics/results/compare_held_target.md`): ``hold_target=2``
 (``--hold-target 2``) holds the target over the last two segments for every method, so the whole last window is
 the target as the whole first one is the source (hard stitching gives the paper's pinned last segment only its
 last L - o frames); the ``step`` row (``--methods ... step``) switches to the target right after the source
 segment, the abrupt reference that per-window FID rewards. ``share_matched=True`` (``--share-matched``) also
 scores every row against data windows with the class mix the classifier reads in its own windows
 (`share_matched_draw`), which separates how data-like the windows are from which classes they show. A second
-transition instrument (``fine_classifier``, ``--fine-classifier DIR``): a classifier trained on 10-frame pieces of
-the training windows, slid with that window, scores every row's transition again (``fine`` in each row, its own
-gradualness against linear's); the 30-frame instrument averages a whole segment, so a hard switch passes its rule.
+transition instrument (``fine_classifier``, ``--fine-classifier DIR``, on by default): a classifier trained on
+10-frame pieces of the training windows, slid with that window, scores every row's transition again (``fine`` in
+each row, its own gradualness against linear's); the 30-frame instrument averages a whole segment, so a hard switch
+passes its rule. The command line uses the shipped classifiers by default (`DEFAULT_CLASSIFIER_DIR`,
+`DEFAULT_FINE_CLASSIFIER_DIR`, beside the default model); ``--fine-classifier none`` turns the fine one off.
 ``stitching="average"`` (``--stitching average``) averages the overlapping predictions of every method instead of
-copying segment k's tail into k+1's head (`benchmarks/results/compare_average_stitching.md`).
+copying segment k's tail into k+1's head (`benchmarks/diagnostics/results/compare_average_stitching.md`).
 
 Generation (`dpa_edge.eval_generation`) shards the sequences over `accelerate` processes; the main process
 gathers, scores (`dpa_edge.eval_scoring`) and writes.
@@ -39,6 +41,7 @@ Two optional rows (issue 9), M-DPA through a timeline of classes and M-DPA conti
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -49,7 +52,15 @@ import torch
 
 from dpa_edge import metrics
 from dpa_edge.checks import check_choice
-from dpa_edge.classifier import MIN_RISE, RISE_LEVELS, MotionClassifier, accuracy, load_classifier
+from dpa_edge.classifier import (
+    DEFAULT_CLASSIFIER_DIR,
+    DEFAULT_FINE_CLASSIFIER_DIR,
+    MIN_RISE,
+    RISE_LEVELS,
+    MotionClassifier,
+    accuracy,
+    load_classifier,
+)
 from dpa_edge.data.windows import WindowSet, cut_windows
 from dpa_edge.eval_generation import Generation, generate, make_sampler, process_state
 from dpa_edge.eval_rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
@@ -87,6 +98,8 @@ from dpa_edge.timelines import split_timeline
 from dpa_guidance.energy import STITCHINGS, check_stitching
 
 __all__ = [
+    "DEFAULT_CLASSIFIER_DIR",
+    "DEFAULT_FINE_CLASSIFIER_DIR",
     "EXTRA_ROWS",
     "FRAME_TIMES",
     "METHODS",
@@ -123,6 +136,8 @@ METHODS = COMPARE_METHODS
 FRAME_TIMES = ("data", "reference")
 FINE_FRAMES = 10
 """Default window of the fine transition instrument (`compare`'s ``fine_classifier``): a third of a second."""
+NO_FINE = "none"
+"""``--fine-classifier none``: no fine transition instrument (no ``fine`` scores)."""
 
 
 @dataclass(frozen=True)
@@ -264,7 +279,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
         fine_classifier: a second instrument for the transition curves, trained on shorter windows and slid
             with them (`load_classifier` with ``frames``); its scores and gradualness go under each row's
             ``fine``. A 30-frame window averages a whole segment, so a hard switch rises over about as many
-            frames as a ramp (`benchmarks/results/gradualness_instrument.md`).
+            frames as a ramp (`benchmarks/diagnostics/results/gradualness_instrument.md`).
 
     Returns:
         ``{"ground_truth": {...}, "methods": {method: {...}}, "config": {...}}`` (processes other than the
@@ -323,10 +338,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, help="write the results here")
     parser.add_argument("--plots", type=Path, help="write the figures into this folder")
     add_model_option(parser)
-    parser.add_argument("--classifier", type=Path, help="classifier folder: loaded if present, else trained + saved")
-    parser.add_argument("--fine-classifier", type=Path,
-                        help="a second transition instrument on short windows (--fine-frames): loaded if present, "
-                             "else trained on the training split cut to that length + saved; adds the fine columns")
+    parser.add_argument("--classifier", type=Path,
+                        help="classifier folder: loaded if present, else trained on the training split + saved "
+                             "(default: the shipped one, dpa_edge/pretrained/classifier)")
+    parser.add_argument("--fine-classifier",
+                        help="a second transition instrument on short windows (--fine-frames), the fine columns: "
+                             "loaded if present, else trained on the training split cut to that length + saved "
+                             "(default: the shipped 10-frame one, dpa_edge/pretrained/classifier_10f; "
+                             f"'{NO_FINE}': no fine instrument)")
     parser.add_argument("--fine-frames", type=int, default=FINE_FRAMES,
                         help=f"window of the fine instrument in frames (default {FINE_FRAMES})")
     parser.add_argument("--guidance-scale", type=float, default=DEFAULT_GUIDANCE_SCALE,
@@ -402,6 +421,31 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          share_matched=args.share_matched, stitching=args.stitching)
 
 
+def _shipped_fits(directory: Path, window: int, classes: Sequence[str]) -> bool:
+    """Whether the shipped classifier in `directory` reads `window`-frame windows and knows every class of `classes`."""
+    config = json.loads((directory / "config.json").read_text(encoding="utf-8"))
+    return config.get("window") == window and set(classes) <= set(config.get("classes", ()))
+
+
+def classifier_folders(args: argparse.Namespace, window: int,
+                       classes: Sequence[str]) -> tuple[Path | None, Path | None, bool]:
+    """The folders of the transition instruments: ``(classifier, fine classifier, whether the fine one is used)``.
+
+    Without ``--classifier`` / ``--fine-classifier`` they are the shipped ones (`DEFAULT_CLASSIFIER_DIR`,
+    `DEFAULT_FINE_CLASSIFIER_DIR`) when those fit the model (its window, ``--fine-frames``, its classes), else None
+    (`load_classifier` trains one on the training split without saving it); ``--fine-classifier none``: no fine one.
+    """
+    folder = args.classifier
+    if folder is None and _shipped_fits(DEFAULT_CLASSIFIER_DIR, window, classes):
+        folder = DEFAULT_CLASSIFIER_DIR
+    if args.fine_classifier is not None and args.fine_classifier.lower() == NO_FINE:
+        return folder, None, False
+    fine = None if args.fine_classifier is None else Path(args.fine_classifier)
+    if fine is None and _shipped_fits(DEFAULT_FINE_CLASSIFIER_DIR, args.fine_frames, classes):
+        fine = DEFAULT_FINE_CLASSIFIER_DIR
+    return folder, fine, True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the comparison on the shipped default model (or ``--model``) and the embedded data."""
     from dpa_edge.data import embedded_windows
@@ -418,15 +462,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     model, normalizer, classes = load_model(args.model)
     _check_timeline_arg(parser, args, classes)
     gt_windows = embedded_windows("test", window=model.config.seq_len)
-    folders = [args.classifier] + ([args.fine_classifier] if args.fine_classifier else [])
+    folder, fine_folder, use_fine = classifier_folders(args, model.config.seq_len, classes)
+    folders = [folder] + ([fine_folder] if use_fine else [])
     train_windows = None
-    if any(folder is None or not (folder / "config.json").is_file() for folder in folders):
+    if any(path is None or not (path / "config.json").is_file() for path in folders):
         train_windows = embedded_windows("train", window=model.config.seq_len)
-    classifier = load_classifier(args.classifier, train_windows)
+    classifier = load_classifier(folder, train_windows)
     fine = None
-    if args.fine_classifier:
+    if use_fine:
         try:
-            fine = load_classifier(args.fine_classifier, train_windows, frames=args.fine_frames)
+            fine = load_classifier(fine_folder, train_windows, frames=args.fine_frames)
         except ValueError as error:
             parser.error(f"--fine-classifier: {error}")
     results = compare(model, normalizer, classes, gt_windows, classifier, config, fine)

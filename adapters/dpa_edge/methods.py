@@ -7,7 +7,7 @@ of a method name is built by `make_guidance`, so the CLI's methods are the evalu
 - ``mdpa``: M-DPA with the exact solver; ``mdpa-adam``: the paper's 20 Adam steps (`MDPA_METHODS`).
 - ``linear``, ``sigmoid``, ``sine``: fixed schedules (`SCHEDULE_METHODS`).
 - ``step`` (`DIAGNOSTIC_METHODS`, evaluation only): switches to the target right after the source segment, the
-  abrupt reference that per-window FID rewards (`benchmarks/fid_vs_source_share.py`).
+  abrupt reference that per-window FID rewards (`benchmarks/diagnostics/fid_vs_source_share.py`).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ METHODS = MDPA_METHODS + SCHEDULE_METHODS
 """The methods of ``dpa-motion`` and the pipeline, M-DPA first."""
 DIAGNOSTIC_METHODS = ("step",)
 """Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
-reference that per-window FID rewards; `benchmarks/fid_vs_source_share.py`)."""
+reference that per-window FID rewards; `benchmarks/diagnostics/fid_vs_source_share.py`)."""
 ALL_METHODS = METHODS + DIAGNOSTIC_METHODS
 """Every method `make_guidance` builds."""
 COMPARE_METHODS = SCHEDULE_METHODS + MDPA_METHODS
