@@ -453,6 +453,9 @@ class ControlEnergyGuidance(TransitionGuidance):
     At each denoising step the weight ``w_k`` of every segment solves ``min_w J(w)`` (paper Eq. 8;
     docs/method.md), with the first segment pinned to the source and the last to the target.
 
+    Everyday knobs: ``guidance_scale``, ``lam``, ``trust_region`` and ``stitching`` (``"crossfade"`` for seamless
+    output). Advanced: the rest, below (docs/method.md, "The knobs").
+
     Args:
         guidance_scale: CFG weight ``s`` (EDGE uses 2) or ``"edge_ramp"`` (EDGE's long-form ramp).
         lam: weight of the overlap cost.
