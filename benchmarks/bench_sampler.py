@@ -1,17 +1,34 @@
-"""Wall time of long-range sampling with the exact solver, the paper's Adam and a fixed sine schedule.
+"""Wall time of long-range sampling: every guidance against EDGE-style two-pass sampling; the solver; scaling in K.
 
-Setup of issue 2: a 4-layer transformer of about 1.9 M parameters (width 192), batch 4, K = 6 segments
-of 60 frames, 139 channels, 20 DDIM steps. Methods are run interleaved, `--repeats` times each, and
-compared by their median. Also times the solver alone (box QP on prebuilt K x K systems, B=64, K=16) and
-the construction of the system (inner products over B, K, L, D).
+Setup of issue 2 (and 18): a 4-layer transformer of about 1.9 M parameters (width 192), batch 4, K = 6 segments
+of 60 frames overlapping by 30, 139 channels, 20 DDIM steps.
+
+``--mode sampling`` (default) times, interleaved, ``--repeats`` runs of every guidance and of the two-pass
+reference: EDGE-style long sampling written here with plain torch over the same scheduler (one condition, the
+conditional and the unconditional pass of every segment in one model call of 2 B K sequences, the prediction and
+the state hard-copied onto the next segment's head, ``x_k+1[:o] <- x_k[L-o:]``). M-DPA needs 3 K - 2 segment
+passes per step where two-pass sampling needs 2 K (the pinned first and last segments need two predictions, the
+others three), so the model calls alone bound M-DPA / two-pass at (3K - 2) / (2K). It prints the fastest and the
+median wall time of each method, the fraction of it spent outside the model (the sampler's own work, the
+scheduler's step included), and each guidance's time over two-pass sampling beside that bound. It also times the
+solver alone (box QP on prebuilt K x K systems, B = 64, K = 16) and the construction of the system.
+
+``--mode scaling`` samples the whole sequence with M-DPA (exact) for K = 2 .. 64 at batch 1 and 8, each in a
+fresh process, and prints the wall time and the peak memory it adds (peak RSS over the RSS before sampling), per
+segment too: both should stay flat in K.
 
     python benchmarks/bench_sampler.py [--repeats 5] [--threads 2]
+    python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import resource
 import statistics
+import subprocess
+import sys
 import time
 
 import torch
@@ -21,11 +38,16 @@ from torch import nn
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, MixingProblem, ScheduleGuidance
 from dpa_guidance.solvers import box_qp
 
+LENGTH, OVERLAP, CHANNELS = 60, 30, 139
+BATCH, SEGMENTS, STEPS = 4, 6, 20
+SCALING_SEGMENTS, SCALING_BATCHES = (2, 4, 8, 16, 32, 64), (1, 8)
+TWO_PASS = "two-pass (EDGE)"
+
 
 class TinyDenoiser(nn.Module):
     """A class-conditional transformer denoiser: id -1 is the learned null class."""
 
-    def __init__(self, channels=139, width=192, layers=4, heads=4, num_classes=4, length=60):
+    def __init__(self, channels=CHANNELS, width=192, layers=4, heads=4, num_classes=4, length=LENGTH):
         super().__init__()
         self.inp = nn.Linear(channels, width)
         self.pos = nn.Parameter(torch.zeros(1, length, width))
@@ -45,62 +67,114 @@ class TinyDenoiser(nn.Module):
 class TimedModel:
     """Wraps the denoiser and accumulates the wall time spent inside it."""
 
-    def __init__(self, model):
+    def __init__(self, model: nn.Module) -> None:
         self.model, self.seconds = model, 0.0
 
-    def __call__(self, x, t, cond):
+    def __call__(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         start = time.perf_counter()
         out = self.model(x, t, cond)
         self.seconds += time.perf_counter() - start
         return out
 
 
-def time_sampling(sampler, guidance, steps, batch, segments, seed=0) -> tuple[float, float]:
-    """Wall time of one ``sample()`` call and the part of it spent outside the model."""
-    sampler.model_fn.seconds = 0.0
-    start = time.perf_counter()
-    sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), num_segments=segments, batch_size=batch,
-                   feature_dim=139, guidance=guidance, num_inference_steps=steps,
-                   generator=torch.Generator().manual_seed(seed), progress=False)
-    total = time.perf_counter() - start
-    return total, total - sampler.model_fn.seconds
+def make_scheduler() -> DDIMScheduler:
+    return DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type="sample")
+
+
+@torch.no_grad()
+def two_pass_sample(model_fn, scheduler, cond: torch.Tensor, null: torch.Tensor, num_segments: int, batch: int,
+                    steps: int, guidance_scale: float = 2.0, seed: int = 0) -> torch.Tensor:
+    """EDGE-style long sampling in plain torch: one condition, two passes per segment, hard copy stitching.
+
+    Every step is one model call on the conditional and the unconditional input of all B K segments, CFG with
+    ``guidance_scale``, the prediction's and (after ``scheduler.step``) the state's overlaps copied from the
+    previous segment's tail; the initial noise is stitched the same way.
+    """
+    L, o = LENGTH, OVERLAP
+    x = torch.randn((batch, num_segments, L, CHANNELS), generator=torch.Generator().manual_seed(seed))
+    x[:, 1:, :o] = x[:, :-1, L - o :]
+    n = batch * num_segments
+    conds = torch.cat([cond.expand(n), null.expand(n)])
+    scheduler.set_timesteps(steps)
+    for t in scheduler.timesteps:
+        flat = x.reshape(n, L, CHANNELS)
+        conditional, unconditional = model_fn(torch.cat([flat, flat]), t.expand(2 * n), conds).chunk(2)
+        prediction = (unconditional + guidance_scale * (conditional - unconditional)).reshape(x.shape)
+        prediction[:, 1:, :o] = prediction[:, :-1, L - o :]
+        x = scheduler.step(prediction, t, x).prev_sample
+        x[:, 1:, :o] = x[:, :-1, L - o :]
+    return x
+
+
+def make_runners(model_fn: TimedModel) -> dict:
+    """Every method as a callable ``run(steps, seed)``: the two-pass reference, then each guidance."""
+    sampler = LongRangeSampler(model_fn, make_scheduler(), segment_length=LENGTH, overlap=OVERLAP,
+                               root_channels=(4, 5, 6))
+    reference_scheduler = make_scheduler()
+    guidances = {
+        "linear": ScheduleGuidance("linear"),
+        "sigmoid": ScheduleGuidance("sigmoid"),
+        "sine": ScheduleGuidance("sine"),
+        "cosine": ScheduleGuidance("cosine"),
+        "M-DPA exact": ControlEnergyGuidance(solver="exact"),
+        "M-DPA exact, crossfade": ControlEnergyGuidance(solver="exact", stitching="crossfade"),
+        "M-DPA adam (20 steps)": ControlEnergyGuidance(solver="adam"),
+    }
+
+    def guided(guidance):
+        return lambda steps, seed: sampler.sample(
+            torch.tensor(0), torch.tensor(1), torch.tensor(-1), num_segments=SEGMENTS, batch_size=BATCH,
+            feature_dim=CHANNELS, guidance=guidance, num_inference_steps=steps,
+            generator=torch.Generator().manual_seed(seed), progress=False)
+
+    runners = {TWO_PASS: lambda steps, seed: two_pass_sample(model_fn, reference_scheduler, torch.tensor(1),
+                                                             torch.tensor(-1), SEGMENTS, BATCH, steps, seed=seed)}
+    runners.update({name: guided(guidance) for name, guidance in guidances.items()})
+    return runners
 
 
 def bench_sampling(repeats: int) -> None:
     torch.manual_seed(0)
     model = TinyDenoiser().eval()
     params = sum(p.numel() for p in model.parameters())
-    scheduler = DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type="sample")
-    sampler = LongRangeSampler(TimedModel(model), scheduler, segment_length=60, overlap=30, root_channels=(4, 5, 6))
-    methods = {
-        "sine (fixed)": ScheduleGuidance("sine"),
-        "exact": ControlEnergyGuidance(solver="exact"),
-        "adam (20 steps)": ControlEnergyGuidance(solver="adam"),
-    }
-    time_sampling(sampler, methods["exact"], 2, 4, 6)  # warm-up
-    times = {name: [] for name in methods}
-    outside = {name: [] for name in methods}
+    model_fn = TimedModel(model)
+    runners = make_runners(model_fn)
+    for run in runners.values():  # warm-up
+        run(2, 0)
+    wall = {name: [] for name in runners}
+    inside = {name: [] for name in runners}
+    names = list(runners)
     for r in range(repeats):
-        for name, guidance in methods.items():
-            total, rest = time_sampling(sampler, guidance, 20, 4, 6, seed=r)
-            times[name].append(total)
-            outside[name].append(rest)
-    base = statistics.median(times["sine (fixed)"])
-    model_time = statistics.median(t - o for name in methods for t, o in zip(times[name], outside[name]))
-    base_rest = statistics.median(outside["sine (fixed)"])
-    print(f"model: {params / 1e6:.2f} M parameters; batch 4, K=6, L=60, D=139, 20 DDIM steps, "
-          f"{torch.get_num_threads()} threads, median of {repeats}; model calls {model_time:.3f} s per run")
-    print("  wall ratio = median wall time / sine's; overhead ratio = (model time + the method's time outside")
-    print("  the model) / (model time + sine's), which the noise of a shared CPU in the model call does not blur")
-    for name, ts in times.items():
-        med, rest = statistics.median(ts), statistics.median(outside[name])
-        print(f"  {name:16s} wall {med:7.3f} s (ratio {med / base:.4f})   outside model {rest:6.3f} s   "
-              f"overhead ratio {(model_time + rest) / (model_time + base_rest):.4f}")
+        for name in names[r % len(names):] + names[: r % len(names)]:  # alternate, starting one later each round
+            model_fn.seconds = 0.0
+            start = time.perf_counter()
+            runners[name](STEPS, r)
+            wall[name].append(time.perf_counter() - start)
+            inside[name].append(model_fn.seconds)
+    bound = (3 * SEGMENTS - 2) / (2 * SEGMENTS)
+    print(f"model: {params / 1e6:.2f} M parameters; batch {BATCH}, K={SEGMENTS}, L={LENGTH}, overlap {OVERLAP}, "
+          f"D={CHANNELS}, {STEPS} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each")
+    print(f"  ratio: over two-pass sampling (fastest / fastest, median / median); bound (3K-2)/(2K) = {bound:.4f}, "
+          f"bound + 5 % = {1.05 * bound:.4f}")
+    print("  outside: the share of a run's wall time spent outside the model (fastest run's; median over runs)")
+    header = (f"  {'method':24s} {'fastest s':>9s} {'median s':>9s} {'outside':>8s} {'median':>7s} "
+              f"{'ratio':>7s} {'median':>7s} {'model-time ratio':>16s}")
+    print(header)
+    fastest_ref, median_ref = min(wall[TWO_PASS]), statistics.median(wall[TWO_PASS])
+    model_ref = statistics.median(inside[TWO_PASS])
+    for name in names:
+        best = min(range(repeats), key=lambda i: wall[name][i])
+        share = 1 - inside[name][best] / wall[name][best]
+        median_share = statistics.median(1 - m / w for m, w in zip(inside[name], wall[name]))
+        ratios = (f"{min(wall[name]) / fastest_ref:7.4f} {statistics.median(wall[name]) / median_ref:7.4f} "
+                  f"{statistics.median(inside[name]) / model_ref:16.4f}")
+        print(f"  {name:24s} {min(wall[name]):9.3f} {statistics.median(wall[name]):9.3f} {100 * share:7.2f}% "
+              f"{100 * median_share:6.2f}% {ratios}")
 
 
 def bench_solver(B=64, K=16, repeats=200) -> None:
     g = torch.Generator().manual_seed(0)
-    L, D = 60, 139
+    L, D = LENGTH, CHANNELS
     x, U, A, T = (torch.randn(B, K, L, D, generator=g) for _ in range(4))
     build = []
     for _ in range(20):
@@ -125,25 +199,81 @@ def bench_solver(B=64, K=16, repeats=200) -> None:
               f"fastest {1e3 * min(solve):.3f} ms, "
               f"iterations max {int(info['iterations'].max())}")
     print(f"system build (B={B}, K={K}, L={L}, D={D}, float32 contraction): median "
-          f"{1e3 * statistics.median(build):.2f} ms")
+          f"{1e3 * statistics.median(build):.2f} ms, fastest {1e3 * min(build):.2f} ms")
     small = []
     for _ in range(50):
         problem = MixingProblem(*(t[:4, :6] for t in (x, U, A, T)), 0.5, overlap=30, root_channels=(4, 5, 6))
         start = time.perf_counter()
         problem.quadratic()
         small.append(time.perf_counter() - start)
-    print(f"system build (B=4, K=6, L={L}, D={D}): median {1e3 * statistics.median(small):.3f} ms")
+    print(f"system build (B=4, K=6, L={L}, D={D}): median {1e3 * statistics.median(small):.3f} ms, "
+          f"fastest {1e3 * min(small):.3f} ms")
+
+
+def _rss_mb() -> float:
+    """The process's resident set now, MB (Linux /proc)."""
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def scaling_one(num_segments: int, batch: int, steps: int, repeats: int) -> dict:
+    """One whole-sequence configuration in this process: fastest wall time and the peak RSS sampling added."""
+    torch.manual_seed(0)
+    model_fn = TimedModel(TinyDenoiser().eval())
+    sampler = LongRangeSampler(model_fn, make_scheduler(), segment_length=LENGTH, overlap=OVERLAP,
+                               root_channels=(4, 5, 6))
+    kwargs = dict(num_segments=num_segments, batch_size=batch, feature_dim=CHANNELS, guidance=ControlEnergyGuidance(),
+                  num_inference_steps=steps, progress=False)
+    before = _rss_mb()
+    walls, outside = [], []
+    for r in range(repeats):
+        model_fn.seconds = 0.0
+        start = time.perf_counter()
+        sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), generator=torch.Generator().manual_seed(r),
+                       **kwargs)
+        walls.append(time.perf_counter() - start)
+        outside.append(walls[-1] - model_fn.seconds)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KB on Linux
+    best = min(range(repeats), key=lambda i: walls[i])
+    return {"wall": walls[best], "outside": outside[best], "peak_added_mb": peak - before}
+
+
+def bench_scaling(steps: int, repeats: int, threads: int | None) -> None:
+    print(f"whole-sequence sampling, M-DPA exact, {steps} DDIM steps, L={LENGTH}, overlap {OVERLAP}, D={CHANNELS}, "
+          f"{threads or torch.get_num_threads()} threads; each row a fresh process, fastest of {repeats}")
+    header = (f"  {'B':>2s} {'K':>3s} {'wall s':>8s} {'ms/segment/step':>16s} {'outside model':>14s} "
+              f"{'peak added MB':>14s} {'MB/segment':>11s}")
+    print(header)
+    for batch in SCALING_BATCHES:
+        for num_segments in SCALING_SEGMENTS:
+            command = [sys.executable, __file__, "--mode", "scaling-one", "--segments", str(num_segments),
+                       "--batch", str(batch), "--steps", str(steps), "--repeats", str(repeats)]
+            if threads:
+                command += ["--threads", str(threads)]
+            row = json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout)
+            print(f"  {batch:2d} {num_segments:3d} {row['wall']:8.3f} "
+                  f"{1e3 * row['wall'] / (num_segments * steps):16.2f} {100 * row['outside'] / row['wall']:13.2f}% "
+                  f"{row['peak_added_mb']:14.1f} {row['peak_added_mb'] / num_segments:11.2f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--mode", choices=("sampling", "scaling", "scaling-one"), default="sampling")
+    parser.add_argument("--repeats", type=int, default=None, help="default 5 (sampling), 1 (scaling)")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--steps", type=int, default=4, help="--mode scaling: DDIM steps (default %(default)s)")
+    parser.add_argument("--segments", type=int, default=SEGMENTS, help=argparse.SUPPRESS)
+    parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    bench_solver()
-    bench_sampling(args.repeats)
+    if args.mode == "scaling-one":
+        print(json.dumps(scaling_one(args.segments, args.batch, args.steps, args.repeats or 1)))
+    elif args.mode == "scaling":
+        bench_scaling(args.steps, args.repeats or 1, args.threads)
+    else:
+        bench_solver()
+        bench_sampling(args.repeats or 5)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Seams under each stitching: the seam/interior acceleration ratio, the seam percentile, PJ and AUJ.
 
 With `dpa-motion transition`'s settings on the shipped model (K = 6 segments of 30 frames, overlap 15, EDGE's DDIM,
-50 steps, the CLI's M-DPA knobs), everyday to each of the other classes, seeds 0..S-1, every method, every
-stitching (`copy`, `average`, `crossfade` with the linear and the raised-cosine ramp). Real clips of the same
+50 steps, the CLI's M-DPA knobs, the x0 estimates' rotations projected), everyday to each of the other classes,
+seeds 0..S-1, every method, every stitching (`STITCHINGS`: `copy`, `average`, `crossfade` with the linear and the
+raised-cosine ramp, and without the projection). Real clips of the same
 length (the embedded data, both splits, no looped clips) are measured the same way at the same seam frames.
 The Ground Truth row (PJ, AUJ, the seam percentile) is the evaluation's: real 30-frame windows at their centre,
 drawn half from the source class and half from each target (the class mix of the transitions), which also give the
@@ -13,9 +14,9 @@ the rest of the sequence (per sequence; median and worst over pairs and seeds); 
 the seam velocity jumps in the data's frame-to-frame jumps; ``PJ`` / ``AUJ``, FlowMDM's peak jerk and area under
 the jerk in 30-frame windows centred on the seams (m / frame^3), AUJ against the real clips' level ``c``.
 
-    python benchmarks/seams.py --seeds 4 --stitchings crossfade                  # every method, the default
-    python benchmarks/seams.py --seeds 4 --stitchings copy average crossfade-linear crossfade \
-        --methods mdpa sine linear --name seams_stitchings                       # the stitchings side by side
+    python benchmarks/seams.py --seeds 8 --stitchings crossfade crossfade-unprojected  # the default, and before
+    python benchmarks/seams.py --seeds 4 --stitchings copy average crossfade-linear crossfade-unprojected \
+        crossfade --methods mdpa sine linear --name seams_stitchings                # the stitchings side by side
 
 (every (method, stitching, pair) is one sample() call of a batch of ``--seeds`` sequences, generator seeded 0).
 
@@ -47,19 +48,24 @@ from dpa_edge.protocol import (
     seam_metrics,
     velocity_jumps,
 )
-from dpa_edge.representation import FPS, sampler_root_channels
+from dpa_edge.representation import FPS
 from dpa_edge.sampling import edge_sampling_preset, null_condition
 
-STITCHINGS = {"copy": ("copy", "cosine"), "average": ("average", "cosine"),
-              "crossfade-linear": ("crossfade", "linear"), "crossfade": ("crossfade", "cosine")}
+STITCHINGS = {"copy": ("copy", "cosine", True), "average": ("average", "cosine", True),
+              "crossfade-linear": ("crossfade", "linear", True), "crossfade": ("crossfade", "cosine", True),
+              "crossfade-unprojected": ("crossfade", "cosine", False)}
+"""Name -> (stitching, blend window, whether the x0 estimates' rotations are projected): ``crossfade`` is
+`dpa-motion`'s default; ``crossfade-unprojected`` the default before the projection."""
 SOURCE = "everyday"
 
 
 def generate(motion_model, method: str, stitching: str, window: str, target: str, seeds: int, K: int,
-             steps: int) -> np.ndarray:
+             steps: int, project: bool = True) -> np.ndarray:
     """(seeds, T, J, 3) joints of everyday -> target: one batch of `seeds` sequences, generator seeded 0."""
     guidance = make_guidance(method, stitching=stitching).new(blend_window=window)
-    preset = edge_sampling_preset(motion_model.model, root_channels=sampler_root_channels(motion_model.normalizer))
+    preset = edge_sampling_preset(motion_model.model, normalizer=motion_model.normalizer)
+    if not project:
+        preset.sampler.denoised_fn = None
     result = preset.sampler.sample(
         torch.tensor(class_id(motion_model, SOURCE)), torch.tensor(class_id(motion_model, target)),
         null_condition(motion_model.model), num_segments=K, batch_size=seeds,
@@ -133,10 +139,10 @@ def main(argv: list[str] | None = None) -> int:
                            "seam_percentile_median": gt_jumps["seam_percentile_median"], "pj": peak_jerk(gt_curve),
                            "auj": area_under_jerk(gt_curve, level)}}
     for name in args.stitchings:
-        stitching, window = STITCHINGS[name]
+        stitching, window, project = STITCHINGS[name]
         for method in args.methods:
             joints = [generate(motion_model, method, stitching, window, target, args.seeds, args.segments,
-                               args.steps) for target in targets]
+                               args.steps, project) for target in targets]
             row = scores(np.concatenate(joints), seams, data_jumps, level)
             row["ratio_worst_pair"] = max(seam_acceleration_ratio(j, seams, FPS)["median"] for j in joints)
             rows[f"{name} / {method}"] = row

@@ -26,6 +26,7 @@ import torch
 from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
 from dpa_edge.methods import DEFAULT_MDPA, SCHEDULE_METHODS
+from dpa_edge.pretrained import load_pretrained
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_guidance.stitching import STITCHINGS
 
@@ -48,10 +49,10 @@ SETTINGS = {
     "prior=sine:0.3": {**BASE, "trust_region": None, "prior_weight": 0.3, "reference_schedule": "sine"},
     "prior=sine:3": {**BASE, "trust_region": None, "prior_weight": 3.0, "reference_schedule": "sine"},
     # The evaluation's knobs, and the junction cost on top of them (the seamless issue).
-    "evaluation": dict(DEFAULT_MDPA),
-    "junction=1": {**DEFAULT_MDPA, "junction_weight": 1.0},
-    "junction=10": {**DEFAULT_MDPA, "junction_weight": 10.0},
-    "junction=100": {**DEFAULT_MDPA, "junction_weight": 100.0},
+    "evaluation": DEFAULT_MDPA.as_dict(),
+    "junction=1": {**DEFAULT_MDPA.as_dict(), "junction_weight": 1.0},
+    "junction=10": {**DEFAULT_MDPA.as_dict(), "junction_weight": 10.0},
+    "junction=100": {**DEFAULT_MDPA.as_dict(), "junction_weight": 100.0},
 }
 KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_prob_start", "target_prob_end",
         "rise_frames", "rise_frames_median", "rise_pairs", "per_pair", "max_drop", "monotone", "transition_rate",
@@ -61,8 +62,9 @@ KEPT = ("fid_k", "fid_m", "div_k", "div_m", "num_gt", "num_generated", "source_p
 def validation_inputs(model: Path | None, classifier: Path | None, threads: int) -> tuple:
     """``(model bundle, training windows, classifier)``: what a training-split validation run needs."""
     torch.set_num_threads(threads)
-    bundle = evaluate.load_model(model)
-    windows = embedded_windows("train", window=bundle[0].config.seq_len)
+    loaded = load_pretrained(model)  # None: the shipped default
+    bundle = (loaded.model, loaded.normalizer, loaded.classes)
+    windows = embedded_windows("train", window=loaded.model.config.seq_len)
     return bundle, windows, evaluate.load_classifier(classifier, windows)
 
 

@@ -5,6 +5,7 @@ from importlib.metadata import PackageNotFoundError, version
 from .energy import MixingProblem
 from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
 from .known import KnownFrames
+from .pace import CalibratedGuidance, CalibratedSchedule, Calibration, calibrated_schedule, progress_profile
 from .presets import SamplingPreset, edge_preset, edge_scheduler
 from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule, step_schedule
@@ -17,6 +18,9 @@ except PackageNotFoundError:  # pragma: no cover - source tree without install
     __version__ = "0.0.0"
 
 __all__ = [
+    "CalibratedGuidance",
+    "CalibratedSchedule",
+    "Calibration",
     "ControlEnergyGuidance",
     "KnownFrames",
     "LongRangeSampler",
@@ -28,10 +32,12 @@ __all__ = [
     "StreamedSegment",
     "TransitionGuidance",
     "assemble_segments",
+    "calibrated_schedule",
     "cosine_schedule",
     "edge_preset",
     "edge_scheduler",
     "linear_schedule",
+    "progress_profile",
     "segment_conditions",
     "sigmoid_schedule",
     "sine_schedule",

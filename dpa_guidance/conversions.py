@@ -88,6 +88,31 @@ def x0_coefficients(prediction_type: str, level: NoiseLevel, x_t: torch.Tensor):
     raise ValueError(f"`prediction_type` must be one of {PREDICTION_TYPES}, got {prediction_type!r}.")
 
 
+def eps_scale(prediction_type: str, level: NoiseLevel) -> torch.Tensor:
+    """The ``scale`` of :func:`eps_coefficients` alone, without building its offset (a tensor like the state)."""
+    a, s = level.alpha, level.sigma
+    check_prediction_type(prediction_type)
+    if prediction_type == "epsilon":
+        return torch.ones_like(a)
+    return -a / s if prediction_type == "sample" else a
+
+
+def x0_state_coefficients(prediction_type: str, level: NoiseLevel) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(scale, state)`` with ``x0 = scale * prediction + state * x_t``; ``state`` None: no offset.
+
+    :func:`x0_coefficients`'s offset is ``state * x_t``; this form lets x0 be formed on part of the frames only.
+    """
+    a, s = level.alpha, level.sigma
+    check_prediction_type(prediction_type)
+    if prediction_type == "epsilon":
+        return -s / a, 1 / a
+    if prediction_type == "sample":
+        return torch.ones_like(a), None
+    if prediction_type == "v_prediction":
+        return -s, a
+    return -s, torch.ones_like(s)  # flow
+
+
 def to_eps(prediction: torch.Tensor, x_t: torch.Tensor, prediction_type: str, level: NoiseLevel):
     """Convert a native prediction to the eps estimate."""
     scale, offset = eps_coefficients(prediction_type, level, x_t)

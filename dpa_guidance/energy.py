@@ -25,8 +25,8 @@ from collections.abc import Mapping, Sequence
 
 import torch
 
-from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_coefficients, x0_coefficients
-from .stitching import DEFAULT_BLEND_WINDOW, STITCHINGS, check_stitching, stitch_overlaps
+from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_scale, x0_state_coefficients
+from .stitching import DEFAULT_BLEND_WINDOW, STITCHINGS, check_stitching, stitch_overlaps, stitch_overlaps_
 
 __all__ = ["DEFAULT_PINS", "ENERGY_WEIGHTINGS", "JUNCTION_ORDERS", "ROOT_ALIGNMENTS", "STITCHINGS", "MixingProblem",
            "check_stitching", "normalize_pins", "ramp_weights", "step_energy_scale", "stitch_overlaps"]
@@ -104,6 +104,9 @@ class MixingProblem:
         prior_weight, w_ref: adds ``prior_weight * sum_k (w_k - w_ref_k)^2``; ``w_ref`` (K,) or
             (B, K), default the linear ramp.
         sigma: flow-matching noise level (``prediction_type="flow"``) instead of ``alpha_bar``.
+        check_finite: refuse predictions holding NaN or inf (a pass over each, and a host sync on an
+            accelerator); :class:`~dpa_guidance.sampling.LongRangeSampler`, which checks its model's output,
+            passes False.
     """
 
     def __init__(
@@ -130,9 +133,10 @@ class MixingProblem:
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,
+        check_finite: bool = True,
     ) -> None:
         self.prediction_type = check_prediction_type(prediction_type)
-        _check_states(x_t, uncond, source, target)
+        _check_states(x_t, uncond, source, target, check_finite)
         self.batch_size, self.num_segments, self.segment_length = x_t.shape[:3]
         B, K, L = x_t.shape[:3]
         if not 0 <= int(overlap) < L:
@@ -161,17 +165,27 @@ class MixingProblem:
         self.w_ref = self._reference(w_ref)
 
         self.x_t, self.uncond = x_t, uncond
-        s = self.guidance_scale
-        # P_k(w) = P0 + w_k * dP: affine in w, everything below follows from these two tensors.
-        self.p0 = uncond + s * (source - uncond)
-        self.dp = s * (target - source)
-        self._eps_scale, _ = eps_coefficients(prediction_type, self.level, x_t)
-        self._x0_scale, self._x0_offset = x0_coefficients(prediction_type, self.level, x_t)
+        # P_k(w) = P0 + w_k * dP with P0 = U + s (A - U) and dP = s (B - A): everything below follows from them.
+        # B - A and A - U are written side by side, (B, K, 2, L, *F), so that the energy's inner products are
+        # one batched matrix product of that buffer as it lies (`_energy_gram`); s is applied to the small ones.
+        dtype = torch.promote_types(torch.promote_types(uncond.dtype, source.dtype), target.dtype)
+        pair = torch.empty((B, K, 2) + tuple(x_t.shape[2:]), dtype=dtype, device=uncond.device)
+        torch.sub(target, source, out=pair[:, :, 0])
+        torch.sub(source, uncond, out=pair[:, :, 1])
+        self._pair = pair
+        self.p0 = torch.add(uncond, pair[:, :, 1], alpha=self.guidance_scale)
+        self._eps_scale = eps_scale(prediction_type, self.level)  # u = eps_scale * (P - U): eps offsets cancel
+        self._x0_scale, self._x0_state = x0_state_coefficients(prediction_type, self.level)
+
+    @functools.cached_property
+    def dp(self) -> torch.Tensor:
+        """``dP = s (B - A)``, (B, K, L, *F): P(w) = P0 + w dP."""
+        return self.guidance_scale * self._pair[:, :, 0]
 
     # ----------------------------------------------------------------------------- direct evaluation
     def mixed(self, w: torch.Tensor) -> torch.Tensor:
-        """The mixed native prediction P(w), (B, K, L, *F)."""
-        return self.p0 + _seg(w, self.p0) * self.dp
+        """The mixed native prediction P(w), (B, K, L, *F): one pass, ``P0 + (s w) (B - A)``."""
+        return torch.addcmul(self.p0, _seg(self.guidance_scale * w, self.p0), self._pair[:, :, 0])
 
     def control(self, w: torch.Tensor) -> torch.Tensor:
         """The eps-space control ``u(w) = eps(P(w)) - eps(U)``, (B, K, L, *F)."""
@@ -179,7 +193,22 @@ class MixingProblem:
 
     def x0(self, w: torch.Tensor) -> torch.Tensor:
         """Tweedie x0 estimate of the mixed prediction, (B, K, L, *F)."""
-        return _bcast(self._x0_scale, self.p0) * self.mixed(w) + self._x0_offset
+        return self._to_x0(self.mixed(w))
+
+    @property
+    def _x0_offset(self) -> torch.Tensor:
+        """The x0 estimate's offset ``state * x_t`` (:func:`~dpa_guidance.conversions.x0_coefficients`)."""
+        if self._x0_state is None:
+            return torch.zeros_like(self.x_t)
+        return _factor(self._x0_state, self.x_t) * self.x_t
+
+    def _to_x0(self, prediction: torch.Tensor, frames: tuple[slice, slice] | None = None) -> torch.Tensor:
+        """``scale * prediction + state * x_t``; ``frames`` (segments, frames) when ``prediction`` is that part."""
+        x0 = prediction if _is_one(self._x0_scale) else _factor(self._x0_scale, prediction) * prediction
+        if self._x0_state is not None:
+            x_t = self.x_t if frames is None else self.x_t[(slice(None),) + frames]
+            x0 = x0 + _factor(self._x0_state, x_t) * x_t
+        return x0
 
     def energy(self, w: torch.Tensor) -> torch.Tensor:
         """Raw control energy ``sum_k mean(u_k^2)`` (c_t = 1), (B,)."""
@@ -215,82 +244,158 @@ class MixingProblem:
 
     # ------------------------------------------------------------------------------ quadratic form
     @functools.cached_property
+    def _energy_gram(self) -> torch.Tensor:
+        """Energy Gram (B, K, 2, 2), float64, of ``[dP, P0 - U]``: ``mean(u_k^2) = [w_k, 1] G [w_k, 1]^T``.
+
+        One batched matrix product of the ``[B - A, A - U]`` buffer in the input dtype; the scale ``s`` and the
+        eps coefficient are applied in float64.
+        """
+        B, K = self.batch_size, self.num_segments
+        vecs = self._pair.reshape(B * K, 2, -1)  # a view
+        raw = torch.bmm(vecs, vecs.transpose(1, 2)).reshape(B, K, 2, 2).to(torch.float64)
+        return raw * _factor(self.guidance_scale**2 * self._eps_scale**2 / vecs.shape[-1], raw)
+
+    @functools.cached_property
     def _grams(self) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Raw inner products in float64: energy (B, K, 2, 2), overlap and junction Grams (B, K-1, 3, 3).
 
-        Energy: of ``[dP, P0 - U]`` scaled so that ``mean(u_k^2) = [w_k, 1] G [w_k, 1]^T``. Overlap: of
-        ``[b_k, -e_k+1, r_k] / m`` with ``R(x0_k)[L-o:] - R(x0_k+1)[:o] = w_k b_k - w_k+1 e_k+1 + r_k``
-        (None without overlap); junction: the same with the frame differences of the windows (None without
-        a junction term).
+        Energy: `_energy_gram`. Overlap: of ``[b_k, -e_k+1, r_k] / m`` with ``R(x0_k)[L-o:] - R(x0_k+1)[:o] =
+        w_k b_k - w_k+1 e_k+1 + r_k`` (None without overlap); junction: the same with the frame differences of
+        the windows (None without a junction term).
 
-        One batched contraction per term in the input dtype; only the small systems are float64.
+        Batched matrix products in the input dtype, on the predictions' device; only the small systems are
+        float64. The overlap's vectors are formed on the overlap frames only (x0 is affine in the prediction
+        and the state), and R, being linear, is applied to their combinations.
         """
-        f64 = dict(dtype=torch.float64, device=self.p0.device)
-        n = self.p0[0, 0].numel()
-        e_vecs = torch.stack([self.dp, self.p0 - self.uncond], dim=2).flatten(3)  # (B, K, 2, n)
-        raw_scale = self._eps_scale.to(**f64) ** 2 / n  # u = eps_scale * (P - U)
-        energy = torch.einsum("bkin,bkjn->bkij", e_vecs, e_vecs).to(**f64) * raw_scale[:, None, None, None]
-        if self.overlap == 0 or self.num_segments < 2:
+        B, K, L, o = self.batch_size, self.num_segments, self.segment_length, self.overlap
+        energy = self._energy_gram
+        if o == 0 or K < 2:
             return energy, None, None
-        dx = _bcast(self._x0_scale, self.dp) * self.dp  # x0(P(w)) = X0 + w * dx
-        x0_base = self.p0 * _bcast(self._x0_scale, self.p0) + self._x0_offset
-        overlap = _pair_gram(self._windows(dx), self._windows(x0_base))
+        tails, heads = (slice(None, -1), slice(L - o, None)), (slice(1, None), slice(None, o))
+        windows = self._pair.new_empty((B, K - 1, 3, o) + tuple(self.x_t.shape[3:]))
+        scale = self._x0_scale
+        diff = self._pair[:, :, 0]  # B - A; dx = x0_scale * s * (B - A), the factors applied to the Gram
+        windows[:, :, 0].copy_(diff[:, :-1, L - o :])
+        torch.neg(diff[:, 1:, :o], out=windows[:, :, 1])
+        torch.sub(self._to_x0(self.p0[:, :-1, L - o :], tails), self._to_x0(self.p0[:, 1:, :o], heads),
+                  out=windows[:, :, 2])
+        _align_roots_(windows, self.root_channels, frame_dim=3)
+        rows = windows.reshape(B * (K - 1), 3, -1)
+        overlap = torch.bmm(rows, rows.transpose(1, 2)).reshape(B, K - 1, 3, 3).to(torch.float64)
+        factors = torch.ones(B, 1, 3, dtype=torch.float64)
+        factors[:, :, :2] = (self.guidance_scale * scale)[:, None, None]
+        overlap = overlap * _to_device(factors[..., :, None] * factors[..., None, :] / rows.shape[-1],
+                                       overlap.device)
         junction = None
         if self._has_junction:
-            junction = _pair_gram(self._junction_windows(dx), self._junction_windows(x0_base))
+            dx = _factor(scale, self.dp) * self.dp
+            junction = _pair_gram(self._junction_windows(dx), self._junction_windows(self._to_x0(self.p0)))
         return energy, overlap, junction
 
-    def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal."""
+    @functools.cached_property
+    def _host_system(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The tridiagonal ``(diag, off, q, c)`` of :meth:`quadratic` on the host, from one copy of the Grams.
+
+        On an accelerator this copy is the step's one host synchronisation: the solvers work on the host.
+        """
+        grams = self._grams
+        if grams[0].device.type != "cpu":  # one device-to-host copy of all the Grams together: the sync
+            present = [g for g in grams if g is not None]
+            packed = torch.cat([g.reshape(self.batch_size, -1) for g in present], dim=1).cpu()
+            parts = iter(packed.split([g[0].numel() for g in present], dim=1))
+            grams = tuple(None if g is None else next(parts).reshape(g.shape) for g in grams)
+        return self._tridiagonal(*grams)
+
+    def _tridiagonal(self, energy, overlap, junction) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(diag (B, K), off (B, K-1), q (B, K), c (B,))`` of J from the Grams, on their device."""
         B, K = self.batch_size, self.num_segments
-        f64 = dict(dtype=torch.float64, device=self.p0.device)
-        energy, overlap, junction = self._grams
-        scale = (self.energy_weight * self.energy_scale.to(**f64))[:, None]
-        Q = torch.diag_embed(scale * energy[..., 0, 0])
+        f64 = dict(dtype=torch.float64, device=energy.device)
+        scale = (self.energy_weight * self.energy_scale).to(**f64)[:, None]
+        diag = scale * energy[..., 0, 0]
         q = scale * energy[..., 0, 1]
         c = (scale * energy[..., 1, 1]).sum(-1)
+        off = torch.zeros(B, K - 1, **f64)
         pairs = [(weight, gram) for weight, gram in ((self.lam, overlap), (self.junction_weight, junction))
                  if gram is not None and weight > 0]
         if pairs:
             g = sum(weight * gram for weight, gram in pairs)
-            i = torch.arange(K - 1, device=Q.device)
-            Q[:, i, i] += g[..., 0, 0]
-            Q[:, i + 1, i + 1] += g[..., 1, 1]
-            Q[:, i, i + 1] += g[..., 0, 1]
-            Q[:, i + 1, i] += g[..., 0, 1]
-            q[:, i] += g[..., 0, 2]
-            q[:, i + 1] += g[..., 1, 2]
+            diag[:, :-1] += g[..., 0, 0]
+            diag[:, 1:] += g[..., 1, 1]
+            off = off + g[..., 0, 1]
+            q[:, :-1] += g[..., 0, 2]
+            q[:, 1:] += g[..., 1, 2]
             c = c + g[..., 2, 2].sum(-1)
         if self.pin_weight is not None:
             for k, v in self.pins.items():
-                Q[:, k, k] += self.pin_weight
+                diag[:, k] += self.pin_weight
                 q[:, k] -= self.pin_weight * v
                 c = c + self.pin_weight * v * v
         if self.prior_weight > 0:
             ref = self.w_ref.to(**f64).expand(B, K)
-            Q = Q + self.prior_weight * torch.eye(K, **f64)
+            diag = diag + self.prior_weight
             q = q - self.prior_weight * ref
             c = c + self.prior_weight * ref.pow(2).sum(-1)
+        return diag, off, q, c
+
+    def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(Q, q, c)`` in float64 with ``J(w) = w^T Q w + 2 q^T w + c``; Q (B, K, K) is tridiagonal."""
+        diag, off, q, c = self._tridiagonal(*self._grams)
+        Q = torch.diag_embed(diag) + torch.diag_embed(off, 1) + torch.diag_embed(off, -1)
         return Q, q, c
 
-    def evaluate(self, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(energy, overlap_cost, objective)`` at w, each (B,) float64, from the cached inner products.
+    def evaluate(self, w: torch.Tensor, mixed: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(energy, overlap_cost, objective)`` at w, each (B,) float64, on the predictions' device.
 
-        Equal to :meth:`energy`, :meth:`overlap_cost` and :meth:`objective` without another pass over
-        the predictions (what the sampler records at every step).
+        Equal to :meth:`energy`, :meth:`overlap_cost` and :meth:`objective` (what the sampler records at every
+        step), from what the step already has: the energy from its inner products (one batched matrix product),
+        the boundary costs from the solver's when it built them, else from the overlaps of ``mixed``, the mixed
+        prediction P(w) (given, or formed here).
         """
         w = self._check_w(w).to(dtype=torch.float64, device=self.p0.device)
-        energy_gram, overlap_gram, _ = self._grams
         one = torch.ones_like(w)
         v = torch.stack([w, one], dim=-1)  # (B, K, 2)
-        energy = torch.einsum("bki,bkij,bkj->b", v, energy_gram, v)
-        overlap = torch.zeros_like(energy)
-        if overlap_gram is not None:
-            v3 = torch.stack([w[:, :-1], w[:, 1:], one[:, 1:]], dim=-1)  # (B, K-1, 3)
-            overlap = torch.einsum("bki,bkij,bkj->b", v3, overlap_gram, v3)
-        Q, q, c = self.quadratic()
-        objective = torch.einsum("bi,bij,bj->b", w, Q, w) + 2 * (q * w).sum(-1) + c
-        return energy, overlap, objective
+        energy = torch.einsum("bki,bkij,bkj->b", v, self._energy_gram, v)
+        junction = None
+        if "_grams" in self.__dict__:
+            _, overlap_gram, junction_gram = self._grams
+            overlap = torch.zeros_like(energy)
+            if overlap_gram is not None:
+                v3 = torch.stack([w[:, :-1], w[:, 1:], one[:, 1:]], dim=-1)  # (B, K-1, 3)
+                overlap = torch.einsum("bki,bkij,bkj->b", v3, overlap_gram, v3)
+                if junction_gram is not None:
+                    junction = torch.einsum("bki,bkij,bkj->b", v3, junction_gram, v3)
+        else:
+            overlap, junction = self._boundary_costs(self.mixed(w) if mixed is None else mixed)
+        total = _factor(self.energy_weight * self.energy_scale, energy) * energy + self.lam * overlap
+        if junction is not None and self.junction_weight > 0:
+            total = total + self.junction_weight * junction
+        if self.pin_weight is not None and self.pins:
+            idx, val = self._pin_tensors(w)
+            total = total + self.pin_weight * (w[:, idx] - val).pow(2).sum(-1)
+        if self.prior_weight > 0:
+            total = total + self.prior_weight * (w - _to_device(self.w_ref, w.device)).pow(2).sum(-1)
+        return energy, overlap, total
+
+    def _boundary_costs(self, mixed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Overlap and junction cost (each (B,) float64; junction None without one) of P(w) = ``mixed``.
+
+        A pass over the overlap frames only.
+        """
+        B, K, L, o = self.batch_size, self.num_segments, self.segment_length, self.overlap
+        if o == 0 or K < 2:
+            return torch.zeros(B, dtype=torch.float64, device=mixed.device), None
+        tails, heads = (slice(None, -1), slice(L - o, None)), (slice(1, None), slice(None, o))
+        diff = self._to_x0(mixed[:, :-1, L - o :], tails) - self._to_x0(mixed[:, 1:, :o], heads)
+        _align_roots_(diff, self.root_channels, frame_dim=2)
+        rows = diff.reshape(B * (K - 1), 1, -1)
+        overlap = (torch.bmm(rows, rows.transpose(1, 2)).reshape(B, K - 1).to(torch.float64)
+                   / rows.shape[-1]).sum(-1)
+        junction = None
+        if self._has_junction:
+            x0_tails, x0_heads = self._junction_windows(self._to_x0(mixed))
+            junction = (x0_tails - x0_heads).pow(2).flatten(2).mean(-1).sum(-1).to(torch.float64)
+        return overlap, junction
 
     # ------------------------------------------------------------------------------------ stitching
     def stitch(self, prediction: torch.Tensor) -> torch.Tensor:
@@ -298,23 +403,27 @@ class MixingProblem:
 
         ``"copy"``: ``P_k+1[:o] <- P_k[L-o:]``; ``"average"`` and ``"crossfade"``: the windowed mean of the
         segments holding each frame, written to all of them (`dpa_guidance.stitching`). The map is affine in
-        the predictions, so the objective stays quadratic whatever the stitching.
+        the predictions, so the objective stays quadratic whatever the stitching. Returns a new tensor.
 
         With ``root_alignment="shift"`` the root channels of segment k+1's x0 are first offset by
         ``x0_k[L-o] - x0_k+1[0]`` (accumulated along the sequence), then converted back to the
         native prediction.
         """
+        return self.stitch_(prediction.clone())
+
+    def stitch_(self, prediction: torch.Tensor) -> torch.Tensor:
+        """:meth:`stitch` in place where it can (the root shift makes a new tensor); returns the result."""
         if self.root_alignment == "shift" and self.root_channels and self.overlap > 0:
             prediction = self._shift_roots(prediction)
-        return stitch_overlaps(prediction, self.overlap, self.stitching, self.blend_window)
+        return stitch_overlaps_(prediction, self.overlap, self.stitching, self.blend_window)
 
     def _shift_roots(self, prediction: torch.Tensor) -> torch.Tensor:
+        """The root shift of :meth:`stitch`: a cumulative sum of the junctions' root offsets, no loop over segments."""
         x0 = _bcast(self._x0_scale, prediction) * prediction + self._x0_offset
         L, o, rc = self.segment_length, self.overlap, list(self.root_channels)
-        x0 = x0.clone()
-        for k in range(self.num_segments - 1):
-            delta = x0[:, k, L - o, rc] - x0[:, k + 1, 0, rc]
-            x0[:, k + 1, :, rc] += delta[:, None]
+        delta = x0[:, :-1, L - o][:, :, rc] - x0[:, 1:, 0][:, :, rc]  # (B, K-1, R, ...): each junction's offset
+        shift = torch.cat([torch.zeros_like(delta[:, :1]), delta], dim=1).cumsum(1)  # segment k: the first k's sum
+        x0[:, :, :, rc] += shift[:, :, None]
         return (x0 - self._x0_offset) / _bcast(self._x0_scale, x0)
 
     # ------------------------------------------------------------------------------------- helpers
@@ -356,7 +465,7 @@ class MixingProblem:
 
     def _pin_tensors(self, w: torch.Tensor) -> tuple[list[int], torch.Tensor]:
         idx = sorted(self.pins)
-        return idx, torch.tensor([self.pins[k] for k in idx], dtype=w.dtype, device=w.device)
+        return idx, _to_device(torch.tensor([self.pins[k] for k in idx], dtype=w.dtype), w.device)
 
     def _check_w(self, w: torch.Tensor) -> torch.Tensor:
         if w.shape != (self.batch_size, self.num_segments):
@@ -375,6 +484,54 @@ class MixingProblem:
         return (f"MixingProblem(batch={self.batch_size}, segments={self.num_segments}, "
                 f"length={self.segment_length}, overlap={self.overlap}, prediction_type={self.prediction_type!r},"
                 f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
+
+
+def _is_one(coef: torch.Tensor) -> bool:
+    """Whether a host coefficient is 1 everywhere (the map it scales is the identity)."""
+    return bool((coef == 1).all())
+
+
+def _factor(coef: torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
+    """A host coefficient, 0-dim or (B,), ready to multiply ``like`` (B, ...).
+
+    A Python float when it holds one value (the sampler's case: one timestep for the batch), so that nothing is
+    copied to the device; else a (B, 1, ...) tensor in ``like``'s dtype on its device (`_to_device`). Either
+    way the product is that of the coefficient rounded to ``like``'s dtype.
+    """
+    flat = coef.reshape(-1)
+    if flat.numel() == 1 or bool((flat == flat[0]).all()):
+        return float(flat[0])
+    return _to_device(coef.to(like.dtype), like.device).reshape(coef.shape + (1,) * (like.dim() - coef.dim()))
+
+
+def _to_device(t: torch.Tensor, device: torch.device | str) -> torch.Tensor:
+    """A small host tensor on ``device``; to CUDA from pinned memory without blocking.
+
+    A copy from pageable memory would wait for the device's queued work (a host sync); this one does not.
+    """
+    device = torch.device(device)
+    if device.type == "cpu" or t.device.type != "cpu":
+        return t.to(device)
+    if device.type == "cuda":
+        return t.pin_memory().to(device, non_blocking=True)
+    return t.to(device)
+
+
+def _align_roots_(t: torch.Tensor, channels: Sequence[int], frame_dim: int) -> torch.Tensor:
+    """Subtract the first frame (along ``frame_dim``) from the root ``channels`` (axis ``frame_dim + 1``), in place.
+
+    The operator ``R`` of the overlap cost, applied by runs of consecutive channels (views, no index tensors).
+    """
+    runs: list[list[int]] = []
+    for c in sorted(set(channels)):
+        if runs and c == runs[-1][-1] + 1:
+            runs[-1].append(c)
+        else:
+            runs.append([c])
+    for run in runs:
+        view = t.narrow(frame_dim + 1, run[0], len(run))
+        view.sub_(view.narrow(frame_dim, 0, 1).clone())
+    return t
 
 
 def _pair_gram(coefficients: tuple[torch.Tensor, torch.Tensor],
@@ -399,13 +556,13 @@ def _seg(w: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return w.to(like.dtype).reshape(w.shape + (1,) * (like.dim() - 2))
 
 
-def _check_states(x_t, uncond, source, target) -> None:
+def _check_states(x_t, uncond, source, target, check_finite: bool = True) -> None:
     if x_t.dim() < 3:
         raise ValueError(f"`x_t` must be (batch, segments, length, *features), got {tuple(x_t.shape)}.")
     for name, t in (("uncond", uncond), ("source", source), ("target", target)):
         if t.shape != x_t.shape:
             raise ValueError(f"`{name}` must have the shape of `x_t` {tuple(x_t.shape)}, got {tuple(t.shape)}.")
-        if not torch.isfinite(t).all():
+        if check_finite and not torch.isfinite(t).all():
             raise ValueError(f"`{name}` contains NaN or inf.")
 
 

@@ -66,7 +66,15 @@ from diffusers.guiders.guider_utils import BaseGuidance, GuiderOutput
 
 from .cfgpp import cfgpp_step_inputs, check_mixing
 from .conversions import NoiseLevel, StepLevels, resolve_prediction_type, scheduler_levels
-from .energy import DEFAULT_PINS, ENERGY_WEIGHTINGS, ROOT_ALIGNMENTS, MixingProblem, normalize_pins, step_energy_scale
+from .energy import (
+    DEFAULT_PINS,
+    ENERGY_WEIGHTINGS,
+    ROOT_ALIGNMENTS,
+    MixingProblem,
+    _to_device,
+    normalize_pins,
+    step_energy_scale,
+)
 from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
 from .solvers import initial_weights, solve_adam, solve_exact
 from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, stitch_overlaps
@@ -177,10 +185,13 @@ def stack_records(records: Sequence[StepRecord]) -> dict:
 
 def fill_unused(source: torch.Tensor, target: torch.Tensor, need_source: torch.Tensor,
                 need_target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Copy the other prediction where one is not needed (weight 1: no source term; weight 0: no target)."""
-    source, target = source.clone(), target.clone()
-    source[:, ~need_source] = target[:, ~need_source]
-    target[:, ~need_target] = source[:, ~need_target]
+    """Copy the other prediction where one is not needed (weight 1: no source term; weight 0: no target).
+
+    New tensors; ``need_*`` are (K,) bool masks on the predictions' device.
+    """
+    trailing = (1,) * (source.dim() - 2)
+    source = torch.where(need_source.reshape((-1,) + trailing), source, target)
+    target = torch.where(need_target.reshape((-1,) + trailing), target, source)
     return source, target
 
 
@@ -228,7 +239,7 @@ class TransitionGuidance(BaseGuidance):
 
     def build_problem(self, x_t, uncond, source, target, *, prediction_type, overlap, root_channels=(),
                       guidance_scale, alpha_bar=None, sigma=None, energy_scale=1.0, pins=None,
-                      positions=None, stitching=None, blend_window=None) -> MixingProblem:
+                      positions=None, stitching=None, blend_window=None, check_finite=True) -> MixingProblem:
         """The :class:`MixingProblem` of one step with this guidance's weights of the objective.
 
         ``positions`` (K,) place the segments for the prior's reference weights (default: from ``pins``).
@@ -242,7 +253,7 @@ class TransitionGuidance(BaseGuidance):
             pins=pins, root_channels=root_channels, root_alignment=self.config.root_alignment,
             stitching=stitching or self.config.stitching, blend_window=blend_window or self.config.blend_window,
             junction_weight=self.config.junction_weight, junction_order=self.config.junction_order,
-            **self._problem_options(pins, x_t.shape[1], positions),
+            check_finite=check_finite, **self._problem_options(pins, x_t.shape[1], positions),
         )
 
     def _problem_options(self, pins, num_segments, positions) -> dict:
@@ -263,27 +274,36 @@ class TransitionGuidance(BaseGuidance):
             step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
             generator: torch.Generator | None = None, pins: Mapping[int, float] | None = None,
             positions: torch.Tensor | None = None, stitching: str | None = None,
-            blend_window: str | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+            blend_window: str | None = None,
+            prepared: bool = False) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
         """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
 
         Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
-        anything. ``stitching`` / ``blend_window`` replace the configured ones when given. Returns the stitched
-        native prediction, the step's problem and its record.
+        anything. ``stitching`` / ``blend_window`` replace the configured ones when given. ``prepared``: the
+        predictions are known finite and their unneeded entries already hold the other prediction
+        (:func:`fill_unused`), as :class:`~dpa_guidance.sampling.LongRangeSampler` lays them out; neither is
+        done again. Returns the stitched native prediction, the step's problem and its record.
+
+        The records come from what the step has: the solver's inner products, or one pass over P(w); the only
+        host sync on an accelerator is the exact or Adam solver's (`MixingProblem._host_system`).
         """
-        masks = self.required_predictions(x_t.shape[1], pins, positions)
-        need_source, need_target = (m.to(x_t.device) for m in masks)
-        source, target = fill_unused(source, target, need_source, need_target)
+        if not prepared:
+            masks = self.required_predictions(x_t.shape[1], pins, positions)
+            need_source, need_target = (m.to(x_t.device) for m in masks)
+            source, target = fill_unused(source, target, need_source, need_target)
         s = self.guidance_scale_at(step, num_steps)
         c_t = self.energy_scale(levels.level, levels.level_next, levels.noise_std).expand(x_t.shape[0])
         problem = self.build_problem(
             x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
             root_channels=root_channels, guidance_scale=s, alpha_bar=levels.alpha_bar, sigma=levels.sigma,
             energy_scale=c_t, pins=pins, positions=positions, stitching=stitching, blend_window=blend_window,
+            check_finite=not prepared,
         )
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
                                              generator=generator, positions=positions)
-        prediction = problem.stitch(problem.mixed(w))  # copy: P_k+1[:o] <- P_k[L-o:]; else their windowed mean
-        energy, overlap_cost, objective = problem.evaluate(w)
+        mixed = problem.mixed(w)
+        energy, overlap_cost, objective = problem.evaluate(w, mixed)
+        prediction = problem.stitch_(mixed)  # copy: P_k+1[:o] <- P_k[L-o:]; else their windowed mean
         # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
         record = StepRecord(w, energy.clamp_min(0), overlap_cost.clamp_min(0), objective, c_t, s, timestep,
                             diagnostics)
@@ -556,9 +576,9 @@ class ControlEnergyGuidance(TransitionGuidance):
 
     def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
         """Solve the step's problem from the initial (or previous) weights."""
-        like = dict(dtype=problem.p0.dtype, device=problem.p0.device)
+        like = dict(dtype=problem.p0.dtype, device="cpu")  # the start point lives on the host, as the solvers do
         if self.config.warm_start and previous is not None:
-            init = previous.to(**like)
+            init = previous.to(**like)  # on an accelerator: a second host sync per step, with warm_start only
         else:
             init = self.init_weights(problem.batch_size, problem.num_segments, generator, pins=problem.pins,
                                      positions=positions, **like)
@@ -638,10 +658,17 @@ class ScheduleGuidance(TransitionGuidance):
         return apply_schedule(self._schedule, resolve_positions(pins, num_segments, positions, **like))
 
     def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
-        """The fixed schedule, whatever the state."""
-        w = self.weights(problem.num_segments, pins=problem.pins, positions=positions, dtype=problem.p0.dtype,
-                         device=problem.p0.device)
-        return w.expand(problem.batch_size, -1).clone(), {"optimised": False}
+        """The fixed schedule, whatever the state (its weights are made once per layout and kept)."""
+        key = (problem.num_segments, tuple(sorted(problem.pins.items())),
+               None if positions is None else tuple(torch.as_tensor(positions).tolist()), problem.p0.dtype)
+        memo = self.__dict__.setdefault("_weights_memo", {})
+        if key not in memo:
+            if len(memo) >= 64:
+                memo.clear()
+            memo[key] = self.weights(problem.num_segments, pins=problem.pins, positions=positions,
+                                     dtype=problem.p0.dtype)
+        w = memo[key].expand(problem.batch_size, -1).contiguous()
+        return _to_device(w, problem.p0.device), {"optimised": False}
 
     def required_predictions(self, num_segments, pins=None, positions=None):
         """Segments at weight 0 need no target call, at weight 1 no source call."""

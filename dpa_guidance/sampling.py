@@ -38,10 +38,10 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm, trange
 
-from .conversions import is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
+from .conversions import StepLevels, from_x0, is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, finish_known, impose_known
-from .stitching import check_stitching, overlap_add, stitch_overlaps
+from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, overlap_add, stitch_overlaps, stitch_overlaps_
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]  # a tensor, an output with .sample or a tuple
@@ -70,6 +70,16 @@ class StreamedSegment:
     index: int  # the segment's place in the whole sequence, 0 .. K - 1
     segment: torch.Tensor  # (B, L, *F) the final segment; its first o frames are the previous one's last o
     weights: torch.Tensor  # (steps, B) its mixing weight at each step of its window
+
+
+def default_commit(window_segments: int) -> int:
+    """The commit :meth:`LongRangeSampler.stream` takes by default: ``W - 1``, one segment of look-ahead.
+
+    Committing all but the last segment of a window is the fastest a window can stream (each segment costs
+    about ``W / (W - 1)`` segments' denoising; C = 1, the former default, cost W) while every committed segment
+    is still denoised together with the segment after it, which shares its tail.
+    """
+    return max(int(window_segments) - 1, 1)
 
 
 def assemble_segments(segments: torch.Tensor, overlap: int) -> torch.Tensor:
@@ -110,6 +120,9 @@ class LongRangeSampler:
         stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching.STITCHINGS`); None
             (default) takes the guidance's ``stitching``. The state and the noise are always copied.
         blend_window: the crossfade's ramp (`dpa_guidance.stitching.BLEND_WINDOWS`); None: the guidance's.
+        denoised_fn: applied to the x0 estimate of the stitched prediction before every scheduler step (as in
+            guided-diffusion's ``denoised_fn``): a projection onto the representation's constraints, e.g. unit
+            6D rotation rows. It must act frame by frame, so the stitched overlaps stay identical.
     """
 
     def __init__(
@@ -124,6 +137,7 @@ class LongRangeSampler:
         use_clipped_model_output: bool = False,
         stitching: str | None = None,
         blend_window: str | None = None,
+        denoised_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         if not callable(model_fn):
             raise TypeError("`model_fn` must be callable as model_fn(x, t, cond).")
@@ -141,8 +155,11 @@ class LongRangeSampler:
         self.root_channels = tuple(int(c) for c in root_channels)
         self.max_batch_size = max_batch_size
         self.use_clipped_model_output = use_clipped_model_output
-        check_stitching(stitching or "copy", blend_window or "cosine")
+        check_stitching(stitching or "copy", blend_window or DEFAULT_BLEND_WINDOW)
         self.stitching, self.blend_window = stitching, blend_window
+        if denoised_fn is not None and not callable(denoised_fn):
+            raise TypeError("`denoised_fn` must be None or callable as denoised_fn(x0) -> x0.")
+        self.denoised_fn = denoised_fn
 
     @torch.no_grad()
     def sample(
@@ -226,7 +243,7 @@ class LongRangeSampler:
         null: torch.Tensor | None = None,
         num_segments: int | None = None,
         window_segments: int = 4,
-        commit_segments: int = 1,
+        commit_segments: int | None = None,
         batch_size: int = 1,
         feature_dim: int | Sequence[int] | None = None,
         guidance: TransitionGuidance | None = None,
@@ -263,8 +280,14 @@ class LongRangeSampler:
             null: the unconditional condition, same layout (required).
             num_segments: K >= 2 segments of the whole sequence (required).
             window_segments: W >= 2, segments denoised together.
-            commit_segments: C, segments committed per window, ``1 <= C <= W - 1`` (default 1: each
-                window looks W - 1 segments ahead; the cost per segment is W / C windows' segments).
+            commit_segments: C, segments committed per window, ``1 <= C <= W - 1``; None (default): ``W - 1``
+                (:func:`default_commit`). The trade-off: a committed segment was denoised with the ``W - C``
+                segments after it (its look-ahead), and every segment costs about ``W / C`` segments'
+                denoising. A smaller commit looks further ahead and costs more: C = 1 looks W - 1 segments
+                ahead and denoises every segment W times; the default looks one segment ahead (the next
+                segment, whose head is the committed segment's tail, shapes it) at about ``W / (W - 1)`` times
+                the whole sequence's cost (with W = 4, 0.75-0.78 x its throughput on the benchmark network,
+                `benchmarks/bench_streaming.py`).
             batch_size: B.
             feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()``; required).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
@@ -283,7 +306,8 @@ class LongRangeSampler:
         """
         guidance = _check_guidance(guidance, self.scheduler)
         K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
-        W, C = int(window_segments), int(commit_segments)
+        W = int(window_segments)
+        C = default_commit(W) if commit_segments is None else int(commit_segments)
         if W < 2:
             raise ValueError(f"`window_segments` must be >= 2, got {window_segments}.")
         if not 1 <= C <= W - 1:
@@ -301,6 +325,8 @@ class LongRangeSampler:
         """The windows of :meth:`stream` (arguments checked there)."""
         positions = segment_positions(conds.pins, K, dtype=torch.float64)
         L, o = self.segment_length, self.overlap
+        self.scheduler.set_timesteps(N)  # every window has the same steps: their levels are read once
+        levels = [scheduler_levels(self.scheduler, i, eta) for i in range(len(self.scheduler.timesteps))]
         tail, start = None, 0
         with tqdm(total=K, disable=not progress, desc="streaming") as bar:
             while start < K:
@@ -311,7 +337,8 @@ class LongRangeSampler:
                 known = None if tail is None or o == 0 else KnownFrames.from_sequence(tail, size, L, o)
                 window = window_conditions(conds, start, size)
                 result = self._denoise(x, window, guidance, N, eta, generator, known=known,
-                                       positions=None if size == K else positions[start:start + size])
+                                       positions=None if size == K else positions[start:start + size],
+                                       levels=levels)
                 for j in range(commit):
                     yield StreamedSegment(start + j, result.segments[:, j].clone(), result.weights[:, :, j].clone())
                     bar.update()
@@ -319,41 +346,63 @@ class LongRangeSampler:
                 start += commit
 
     def _denoise(self, x, conds: SegmentConditions, guidance, num_inference_steps, eta, generator, known=None,
-                 positions=None, callback=None, progress=False) -> SampleResult:
-        """The reverse process from the stitched initial state x (B, K, L, *F); arguments checked by the caller."""
+                 positions=None, callback=None, progress=False, levels: Sequence[StepLevels] | None = None
+                 ) -> SampleResult:
+        """The reverse process from the stitched initial state x (B, K, L, *F); arguments checked by the caller.
+
+        Per step: one gather of the model's inputs, the model call, the guidance's mix (its records from what the
+        step already has), the scheduler's step and the stitchings, in place on the overlaps. On an accelerator
+        the only host sync of a step is the exact or Adam solver's (`MixingProblem._host_system`); the model's
+        output is checked for NaN and inf there at the end of the run (at once on the CPU, where it is free).
+        """
         K = x.shape[1]
         masks = guidance.required_predictions(K, conds.pins, positions)
-        need_source, need_target = (m.to(x.device) for m in masks)
-        self.scheduler.set_timesteps(num_inference_steps, device=x.device)
+        batch = _ModelBatch(x.shape[0], K, *(m.cpu() for m in masks), conds, x.device)
+        # The timesteps stay on the host (the levels and diffusers' step read them there); the model's copy
+        # goes to the device once.
+        self.scheduler.set_timesteps(num_inference_steps)
         timesteps = self.scheduler.timesteps
+        model_timesteps = timesteps.to(x.device)
         step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
+        finite = _FiniteCheck(x.device)
         records = []
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
-            levels = scheduler_levels(self.scheduler, i, eta)
-            U, A, T = self._predict(x, t, conds, need_source, need_target, i)
+            level = scheduler_levels(self.scheduler, i, eta) if levels is None else levels[i]
+            out = self._call_model(batch.inputs(x), model_timesteps[i], batch.cond, i, batch.suspect, finite)
+            U, A, T = batch.predictions(out, x.shape)
             prediction, problem, record = guidance.mix(
-                x, U, A, T, levels=levels, prediction_type=self.prediction_type, overlap=self.overlap,
+                x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
                 root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
                 previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
-                positions=positions, stitching=self.stitching, blend_window=self.blend_window,
+                positions=positions, stitching=self.stitching, blend_window=self.blend_window, prepared=True,
             )
+            if self.denoised_fn is not None:
+                prediction = self._denoised(prediction, problem.x_t, level.level)
             if noise_in_step:
-                step_kwargs["variance_noise"] = stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
+                step_kwargs["variance_noise"] = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
             model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
             x = self.scheduler.step(model_output, t, sample, **step_kwargs).prev_sample
             if known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
                 if i == len(timesteps) - 1:  # with known.blend_frames, the residual fades into the neighbours
                     x = finish_known(x, known, self.overlap)
                 else:
-                    noise = stitch_overlaps(_randn(x.shape, generator, x), self.overlap)
-                    x = impose_known(x, known, levels.level_next, noise)
-            x = stitch_overlaps(x, self.overlap)  # hard continuity constraint on the state
+                    noise = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
+                    x = impose_known(x, known, level.level_next, noise)
+            x = stitch_overlaps_(x, self.overlap)  # hard continuity constraint on the state (the step's new tensor)
             records.append(record)
             if callback is not None:
-                denoised = to_x0(prediction, problem.x_t, self.prediction_type, levels.level)
+                denoised = to_x0(prediction, problem.x_t, self.prediction_type, level.level)
                 callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights})
+        finite.finish(timesteps)
         return SampleResult(segments=x, sequence=assemble_segments(x, self.overlap), **stack_records(records))
+
+    def _denoised(self, prediction: torch.Tensor, x_t: torch.Tensor, level) -> torch.Tensor:
+        """The prediction whose x0 estimate went through `denoised_fn` (x0 models: the prediction itself)."""
+        if self.prediction_type == "sample":
+            return self.denoised_fn(prediction)
+        x0 = self.denoised_fn(to_x0(prediction, x_t, self.prediction_type, level))
+        return from_x0(x0, x_t, self.prediction_type, level)
 
     def _initial_state(self, shape, latents, generator, device, dtype) -> torch.Tensor:
         if latents is not None:
@@ -381,24 +430,12 @@ class LongRangeSampler:
             kwargs["generator"] = generator  # the state constraint alone keeps the overlaps
         return kwargs, noise_in_step
 
-    def _predict(self, x, t, conds: SegmentConditions, need_source, need_target, step):
-        """One model call (chunked by ``max_batch_size``) -> U, A, B predictions, each (B, K, L, *F)."""
-        B, K = x.shape[:2]
-        parts = [(torch.ones(K, dtype=torch.bool, device=x.device), conds.null),
-                 (need_source, conds.source), (need_target, conds.target)]
-        xs = [x[:, mask].flatten(0, 1) for mask, _ in parts]
-        cs = [_model_conditions(c, mask, B, conds.per_sample) for mask, c in parts]
-        cond = torch.cat(cs)
-        suspect = not conds.per_sample and B > 1 and cond.dim() > 1 and cond.shape[1] == B
-        out = self._call_model(torch.cat(xs), t, cond, step, suspect_batch_axis=suspect)
-        U, src, tgt = torch.split(out, [len(v) for v in xs])
-        U = U.reshape(x.shape)
-        A, T = torch.zeros_like(U), torch.zeros_like(U)  # unneeded entries: filled by guidance.mix
-        A[:, need_source] = src.reshape((B, -1) + x.shape[2:])
-        T[:, need_target] = tgt.reshape((B, -1) + x.shape[2:])
-        return U, A, T
+    def _call_model(self, x, t, cond, step, suspect_batch_axis=False, finite: _FiniteCheck | None = None
+                    ) -> torch.Tensor:
+        """``model_fn`` on x (N, L, *F) at timestep t (0-dim), chunked by ``max_batch_size``.
 
-    def _call_model(self, x, t, cond, step, suspect_batch_axis=False) -> torch.Tensor:
+        The output is checked for its shape and, by ``finite`` (default: at once), for NaN and inf.
+        """
         n = x.shape[0]
         chunk = self.max_batch_size or n
         ts = t.expand(n)
@@ -408,8 +445,7 @@ class LongRangeSampler:
         if out.shape != x.shape:
             raise ValueError(f"model_fn must return a prediction shaped like x {tuple(x.shape)}, "
                              f"got {tuple(out.shape)}.")
-        if not torch.isfinite(out).all():
-            raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
+        (finite or _FiniteCheck(torch.device("cpu"))).check(out, step, t)
         return out.to(x.dtype)
 
     def _call_chunk(self, x, t, cond, suspect_batch_axis) -> torch.Tensor:
@@ -424,6 +460,88 @@ class LongRangeSampler:
                            f"cond {tuple(cond.shape)} (N, *S){hint}.")
             raise
         return _as_prediction(out)
+
+
+class _ModelBatch:
+    """The layout of one step's model call, fixed for a run: which segments' states go in, with which conditions.
+
+    The batch holds every segment's unconditional input, then the source inputs of the segments that need
+    them, then the target inputs, each batch-major; it is one gather of the state. The conditions are stacked
+    once per run. :meth:`predictions` reads U, A and T (B, K, L, *F) back, the unneeded A and T entries holding
+    the other prediction (:func:`~dpa_guidance.guidance.fill_unused`): views where they lie in order, else one
+    gather each.
+    """
+
+    def __init__(self, batch_size: int, num_segments: int, need_source: torch.Tensor, need_target: torch.Tensor,
+                 conds: SegmentConditions, device: torch.device) -> None:
+        B, K = batch_size, num_segments
+        if not bool((need_source | need_target).all()):
+            raise ValueError("every segment needs the source or the target prediction (required_predictions).")
+        segments = torch.arange(B * K).reshape(B, K)
+        masks = (torch.ones(K, dtype=torch.bool), need_source, need_target)
+        rows = [segments[:, mask].reshape(-1) for mask in masks]
+        self.B, self.K = B, K
+        self.rows = torch.cat(rows).to(device)
+        self.cond = torch.cat([_model_conditions(c, mask.to(device), B, conds.per_sample)
+                               for mask, c in zip(masks, (conds.null, conds.source, conds.target))])
+        self.suspect = not conds.per_sample and B > 1 and self.cond.dim() > 1 and self.cond.shape[1] == B
+        # Where each segment's A and T sit in the output: its own row, else the other prediction's row.
+        n_source = int(need_source.sum()) * B
+        source_row = torch.full((B, K), -1, dtype=torch.long)
+        target_row = torch.full((B, K), -1, dtype=torch.long)
+        source_row[:, need_source] = B * K + torch.arange(n_source).reshape(B, -1)
+        target_row[:, need_target] = B * K + n_source + torch.arange(len(rows[2])).reshape(B, -1)
+        source_row = torch.where(need_source, source_row, target_row)
+        target_row = torch.where(need_target, target_row, source_row)
+        self.source, self.target = (_as_slice(r.reshape(-1), device) for r in (source_row, target_row))
+
+    def inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """The model's input (N, L, *F) from the state x (B, K, L, *F): one gather."""
+        flat = x.reshape((self.B * self.K,) + x.shape[2:])
+        return flat.index_select(0, self.rows)
+
+    def predictions(self, out: torch.Tensor, shape: torch.Size) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """U, A, T (B, K, L, *F) from the model's output (N, L, *F)."""
+        n = self.B * self.K
+        U = out[:n].reshape(shape)
+        A, T = (out[r] if isinstance(r, slice) else out.index_select(0, r) for r in (self.source, self.target))
+        return U, A.reshape(shape), T.reshape(shape)
+
+
+def _as_slice(index: torch.Tensor, device: torch.device) -> slice | torch.Tensor:
+    """A slice where ``index`` (host) counts up by one from its first entry, else the index on ``device``."""
+    start = int(index[0])
+    if torch.equal(index, torch.arange(start, start + len(index))):
+        return slice(start, start + len(index))
+    return index.to(device)
+
+
+class _FiniteCheck:
+    """Refuses model outputs holding NaN or inf: at once on the CPU, at the end of the run on an accelerator.
+
+    On the CPU a sum tells (any NaN or inf makes it non-finite; only then, or on an overflow of the sum, are the
+    elements looked at). Elsewhere reading a device value is a host sync, so each step's verdict stays on the
+    device and :meth:`finish` reads them all once after the last step (a NaN reaching the exact solver first is
+    refused there, `dpa_guidance.solvers`).
+    """
+
+    def __init__(self, device: torch.device) -> None:
+        self.eager = torch.device(device).type == "cpu"
+        self.verdicts: list[torch.Tensor] = []
+
+    def check(self, out: torch.Tensor, step: int, t: torch.Tensor) -> None:
+        if self.eager:
+            if not torch.isfinite(out.sum()) and not torch.isfinite(out).all():
+                raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
+        else:
+            self.verdicts.append(torch.isfinite(out).all())
+
+    def finish(self, timesteps: torch.Tensor) -> None:
+        if self.verdicts:
+            verdicts = torch.stack(self.verdicts).cpu()  # one host sync per run
+            if not bool(verdicts.all()):
+                step = int((~verdicts).nonzero()[0, 0])
+                raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {timesteps[step].item()}).")
 
 
 def _model_conditions(c: torch.Tensor, mask: torch.Tensor, batch_size: int, per_sample: bool) -> torch.Tensor:

@@ -5,12 +5,17 @@ with ``f(0) = 0`` (source) and ``f(1) = 1`` (target); along a timeline the posit
 within each interval between waypoints (:func:`dpa_guidance.timeline.segment_positions`). The paper
 compares linear, sigmoid and sine schedules without giving their shapes; the definitions below are this
 project's (docs/method.md).
+
+Two schedules are built from data rather than named: :func:`knot_schedule` runs given per-segment weights
+(piecewise linear between evenly spaced knots), and the ``calibrated`` schedule (`CALIBRATED_SCHEDULE`) maps a
+requested progress profile through a model's measured response (:func:`dpa_guidance.pace.calibrated_schedule`).
+Both are callables that :class:`~dpa_guidance.guidance.ScheduleGuidance` runs like the named ones.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -19,6 +24,9 @@ Schedule = Callable[[torch.Tensor], torch.Tensor]
 SIGMOID_STEEPNESS = 10.0
 EDGE_GUIDANCE_SCALE = 2.0  # EDGE's guidance_weight
 GUIDANCE_SCALE_SCHEDULES = ("edge_ramp",)
+CALIBRATED_SCHEDULE = "calibrated"
+"""The schedule of a requested pace (:mod:`dpa_guidance.pace`): it needs a calibration, so it has no entry in
+`SCHEDULES`; :func:`dpa_guidance.pace.calibrated_schedule` builds it."""
 
 
 def linear_schedule(u: torch.Tensor) -> torch.Tensor:
@@ -57,10 +65,74 @@ SCHEDULES: dict[str, Schedule] = {
 }
 
 
+def piecewise_linear(u: torch.Tensor, knots: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """The piecewise-linear interpolant through ``(knots[i], values[i])`` at u, held constant outside the knots.
+
+    Exact at the knots: a knot gets its value bit for bit (``(1 - t) a + t b`` with t = 0 or 1).
+
+    Args:
+        u: points, any shape.
+        knots: (n,) strictly increasing, n >= 2.
+        values: (n,) values at the knots.
+
+    Returns:
+        The interpolated values, shaped like u, in u's dtype.
+
+    Raises:
+        ValueError: fewer than 2 knots, knots that do not increase strictly, or values of another length.
+    """
+    knots = torch.as_tensor(knots, dtype=u.dtype, device=u.device)
+    values = torch.as_tensor(values, dtype=u.dtype, device=u.device)
+    if knots.dim() != 1 or len(knots) < 2 or values.shape != knots.shape:
+        raise ValueError(f"need (n,) knots and (n,) values with n >= 2, got {tuple(knots.shape)} and "
+                         f"{tuple(values.shape)}.")
+    if not (knots[1:] > knots[:-1]).all():
+        raise ValueError(f"`knots` must increase strictly, got {knots.tolist()}.")
+    index = (torch.searchsorted(knots, u.contiguous(), right=True) - 1).clamp(0, len(knots) - 2)
+    left, right = knots[index], knots[index + 1]
+    t = ((u - left) / (right - left)).clamp(0.0, 1.0)
+    return (1 - t) * values[index] + t * values[index + 1]
+
+
+def knot_schedule(weights: Sequence[float]) -> Schedule:
+    """The schedule through given weights at evenly spaced positions ``i / (n - 1)``, linear in between.
+
+    With n = K knots every segment of a K-segment run (``k / (K - 1)``) gets exactly its weight; other layouts
+    (timelines, streamed windows) interpolate. ``ScheduleGuidance(knot_schedule([0, 0.3, 0.5, 1]))`` runs them.
+
+    Args:
+        weights: n >= 2 finite weights.
+
+    Returns:
+        The schedule ``f(u)``.
+
+    Raises:
+        ValueError: fewer than 2 weights, or a weight that is not finite.
+    """
+    values = tuple(float(w) for w in weights)
+    if len(values) < 2 or not all(math.isfinite(w) for w in values):
+        raise ValueError(f"a knot schedule needs at least 2 finite weights, got {list(values)}.")
+
+    def schedule(u: torch.Tensor) -> torch.Tensor:
+        knots = torch.linspace(0.0, 1.0, len(values), dtype=u.dtype, device=u.device)
+        return piecewise_linear(u, knots, torch.tensor(values, dtype=u.dtype, device=u.device))
+
+    return schedule
+
+
 def get_schedule(schedule: str | Schedule) -> Schedule:
-    """Resolve a schedule name (one of ``SCHEDULES``) or pass a callable through."""
+    """Resolve a schedule name (one of ``SCHEDULES``) or pass a callable through.
+
+    Raises:
+        ValueError: an unknown name (listing ``SCHEDULES``), or ``"calibrated"``, which needs a calibration
+            (:func:`dpa_guidance.pace.calibrated_schedule` builds it).
+    """
     if callable(schedule):
         return schedule
+    if schedule == CALIBRATED_SCHEDULE:
+        raise ValueError("the 'calibrated' schedule is made from a model's calibration: build it with "
+                         "dpa_guidance.pace.calibrated_schedule(calibration, source, target, profile) and pass "
+                         "the callable, or use dpa_guidance.pace.CalibratedGuidance.")
     if schedule not in SCHEDULES:
         raise ValueError(f"unknown schedule {schedule!r}; choose one of {tuple(SCHEDULES)} or pass a callable.")
     return SCHEDULES[schedule]

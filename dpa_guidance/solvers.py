@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from scipy.linalg import lapack
 
-from .energy import MixingProblem, ramp_weights
+from .energy import MixingProblem, _to_device, ramp_weights
 
 ARMIJO_FRACTION = 1e-4
 KKT_TOLERANCE = 1e-10  # in units of w: |gradient_i| / Q_ii on free coordinates
@@ -62,6 +62,8 @@ def box_qp(
 def _box_qp_tridiagonal(diag, off, q, lower, upper, x0, max_iter=None):
     """Projected Newton (Bertsekas 1982) on NumPy arrays: diag (B, n), off (B, n-1), the rest (B, n)."""
     B, n = q.shape
+    if not (np.isfinite(diag).all() and np.isfinite(off).all() and np.isfinite(q).all()):
+        raise ValueError("the box QP's system holds NaN or inf (are the model's predictions finite?).")
     fixed = lower >= upper
     x = np.minimum(np.maximum(x0, lower), upper)
     # A proximal ridge toward the start makes Q positive definite; flat directions stay where they start.
@@ -142,12 +144,17 @@ def _arc_search(diag, off, g, x, direction, lower, upper):
 
 def initial_weights(problem: MixingProblem, init: torch.Tensor | None = None, bounds=(0.0, 1.0)) -> torch.Tensor:
     """The start point (B, K): ``init`` ((K,) or (B, K)) or the linear ramp, pins set, clipped to bounds."""
+    return _to_device(_start_point(problem, init, bounds), problem.p0.device)
+
+
+def _start_point(problem: MixingProblem, init: torch.Tensor | None, bounds) -> torch.Tensor:
+    """:func:`initial_weights` on the host, in the problem's dtype (the solvers work there)."""
     B, K = problem.batch_size, problem.num_segments
-    like = dict(dtype=problem.p0.dtype, device=problem.p0.device)
+    like = dict(dtype=problem.p0.dtype, device="cpu")
     if init is None:
         w = ramp_weights(K, B, **like)
     else:
-        w = torch.as_tensor(init, **like)
+        w = torch.as_tensor(init).to(**like)
         if w.shape not in ((K,), (B, K)):
             raise ValueError(f"`init` must be (K,) or (B, K) = ({K},) or {(B, K)}, got {tuple(w.shape)}.")
         if not torch.isfinite(w).all():
@@ -181,33 +188,40 @@ def solve_exact(
         trust_region: radius ``r`` of ``|w - w_init| <= r`` (default 0.2, about the reach of 20 Adam
             steps of lr 0.01); ``None`` gives the global minimiser over the box.
         init: start and trust-region centre, (K,) or (B, K); default the linear ramp.
-        return_info: also return solver diagnostics.
+        return_info: also return solver diagnostics (host tensors).
 
     Returns:
-        w (B, K) in the problem's dtype (and a dict of diagnostics if ``return_info``). Hard-pinned
-        weights keep their pin values; soft-pinned ones are bounded by ``bounds`` only.
+        w (B, K) in the problem's dtype on its device (and a dict of diagnostics if ``return_info``).
+        Hard-pinned weights keep their pin values; soft-pinned ones are bounded by ``bounds`` only.
+
+    The QP is solved on the host: the system's inner products come over in one copy (on an accelerator the
+    step's one host sync, `MixingProblem._host_system`) and w goes back without blocking.
     """
     lo, hi = _check_bounds(bounds)
     if trust_region is not None and not (math.isfinite(float(trust_region)) and float(trust_region) > 0):
         raise ValueError(f"`trust_region` must be None or a finite number > 0, got {trust_region}.")
-    w0 = initial_weights(problem, init, (lo, hi)).to(torch.float64)
-    lower, upper = torch.full_like(w0, lo), torch.full_like(w0, hi)
+    w0 = _start_point(problem, init, (lo, hi)).to(torch.float64).numpy()
+    lower, upper = np.full_like(w0, lo), np.full_like(w0, hi)
     if trust_region is not None:
-        tr = torch.ones_like(w0, dtype=torch.bool)
-        tr[:, list(problem.pins)] = False
-        lower = torch.where(tr, torch.maximum(lower, w0 - trust_region), lower)
-        upper = torch.where(tr, torch.minimum(upper, w0 + trust_region), upper)
-    hard = ~problem.free_mask().to(w0.device)
-    lower = torch.where(hard, w0, lower)
-    upper = torch.where(hard, w0, upper)
-    Q, q, _ = problem.quadratic()
-    w, info = box_qp(Q, q, lower, upper, w0)
+        tr = np.ones(w0.shape[1], dtype=bool)
+        tr[list(problem.pins)] = False
+        lower = np.where(tr, np.maximum(lower, w0 - trust_region), lower)
+        upper = np.where(tr, np.minimum(upper, w0 + trust_region), upper)
+    hard = (~problem.free_mask()).numpy()
+    lower = np.where(hard, w0, lower)
+    upper = np.where(hard, w0, upper)
+    diag, off, q, _ = problem._host_system
+    w, iterations, residual = _box_qp_tridiagonal(diag.numpy(), off.numpy(), q.numpy(), lower, upper, w0)
+    info = {"iterations": torch.as_tensor(iterations), "kkt_residual": torch.as_tensor(residual)}
     if trust_region is not None:
-        free = ~hard
         at_edge = ((w <= lower) & (lower > lo)) | ((w >= upper) & (upper < hi))
-        info["trust_region_active"] = (at_edge & free).sum(-1)
-    w = w.to(problem.p0.dtype)
+        info["trust_region_active"] = torch.as_tensor((at_edge & ~hard).sum(-1))
+    w = _to_device(torch.from_numpy(w).to(problem.p0.dtype), problem.p0.device)
     return (w, info) if return_info else w
+
+
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-8
 
 
 def solve_adam(
@@ -218,25 +232,37 @@ def solve_adam(
     init: torch.Tensor | None = None,
     return_info: bool = False,
 ):
-    """The paper's solver: ``steps`` Adam steps on J by autograd from ``init``, clipped to bounds each step.
+    """The paper's solver: ``steps`` Adam steps on J from ``init``, clipped to bounds each step.
 
-    Returns w (B, K) (and ``{"steps": steps}`` if ``return_info``); hard pins are held.
+    Adam (Kingma & Ba 2015) with ``torch.optim.Adam``'s defaults (betas 0.9, 0.999, eps 1e-8, bias-corrected),
+    on the gradient ``2 (Q w + q)`` of J's quadratic form (:meth:`MixingProblem.quadratic`), which is J's
+    gradient (autograd on the predictions would give it to rounding), in float64 on the host: no pass over
+    the predictions per Adam step. Returns w (B, K) in the problem's dtype on its device (and ``{"steps":
+    steps}`` if ``return_info``); hard pins are held.
     """
     lo, hi = _check_bounds(bounds)
     if int(steps) < 0 or not (math.isfinite(float(lr)) and float(lr) > 0):
         raise ValueError(f"`steps` must be >= 0 and `lr` > 0, got steps={steps}, lr={lr}.")
-    w0 = initial_weights(problem, init, (lo, hi))
-    hard = ~problem.free_mask().to(w0.device)
-    w = w0.clone().requires_grad_(True)
-    optimizer = torch.optim.Adam([w], lr=lr)
-    with torch.enable_grad():
-        for _ in range(int(steps)):
-            optimizer.zero_grad()
-            problem.objective(w).sum().backward()  # elements are independent: the sum separates
-            w.grad[:, hard] = 0
-            optimizer.step()
-            with torch.no_grad():
-                w.clamp_(lo, hi)
-                w[:, hard] = w0[:, hard]
-    w = w.detach()
+    w0 = _start_point(problem, init, (lo, hi))
+    w = w0.to(torch.float64).numpy()
+    if int(steps) > 0:
+        hard = (~problem.free_mask()).numpy()
+        diag, off, q, _ = problem._host_system
+        w = _adam(diag.numpy(), off.numpy(), q.numpy(), w, hard, (lo, hi), int(steps), float(lr))
+    w = _to_device(torch.from_numpy(w).to(problem.p0.dtype), problem.p0.device)
     return (w, {"steps": int(steps)}) if return_info else w
+
+
+def _adam(diag, off, q, w0, hard, bounds, steps: int, lr: float):
+    """Adam's bias-corrected update on ``x^T Q x + 2 q^T x`` (tridiagonal Q), clipped to bounds, ``hard`` held."""
+    (beta1, beta2), (lo, hi) = ADAM_BETAS, bounds
+    w, m, v = w0.copy(), np.zeros_like(w0), np.zeros_like(w0)
+    for step in range(1, steps + 1):
+        g = 2 * (_tridiagonal_matvec(diag, off, w) + q)
+        g[:, hard] = 0
+        m = beta1 * m + (1 - beta1) * g
+        v = beta2 * v + (1 - beta2) * g * g
+        denom = np.sqrt(v) / math.sqrt(1 - beta2**step) + ADAM_EPS
+        w = np.clip(w - lr / (1 - beta1**step) * m / denom, lo, hi)
+        w[:, hard] = w0[:, hard]
+    return w

@@ -20,6 +20,7 @@ The sampler stitches the mixed *prediction* with the chosen stitching; the state
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -99,7 +100,47 @@ def stitch_overlaps(x: torch.Tensor, overlap: int, stitching: str = "copy",
     if overlap == 0:
         check_stitching(stitching, blend_window)
         return x
-    return split_segments(overlap_add(x, overlap, stitching, blend_window), x.shape[2], overlap)
+    return stitch_overlaps_(x.clone(), overlap, stitching, blend_window)
+
+
+def stitch_overlaps_(x: torch.Tensor, overlap: int, stitching: str = "copy",
+                     blend_window: str = DEFAULT_BLEND_WINDOW) -> torch.Tensor:
+    """`stitch_overlaps` in place: x (B, K, L, *F) is overwritten on its overlaps and returned.
+
+    With ``o <= L / 2`` every shared frame lies in exactly two segments, segment k's tail and k+1's head, so the
+    overlap-add is a few operations on the (B, K-1, o, *F) overlaps (no loop over segments), with the values of
+    `overlap_add` bit for bit; a wider overlap takes the general overlap-add.
+    """
+    check_stitching(stitching, blend_window)
+    B, K, L = x.shape[:3]
+    _check_overlap(overlap, L)
+    o = int(overlap)
+    if o == 0 or K < 2:
+        return x
+    if 2 * o > L:  # a frame in three or more segments
+        return x.copy_(split_segments(overlap_add(x, o, stitching, blend_window), L, o))
+    tails, heads = x[:, :-1, L - o :], x[:, 1:, :o]
+    if stitching == "copy":  # heads and tails are disjoint frames of a segment: one copy, in any order
+        heads.copy_(tails)
+        return x
+    if stitching == "average":  # overlap_add with unit windows: (tail + head) / 2
+        mean = (tails + heads).div_(2)
+    else:
+        w_in, w_out, norm = _crossfade_weights(o, blend_window, x.dtype, x.device)
+        shape = (o,) + (1,) * (x.dim() - 3)
+        mean = (tails * w_out.reshape(shape)).add_(heads * w_in.reshape(shape)).div_(norm.reshape(shape))
+    tails.copy_(mean)
+    heads.copy_(mean)
+    return x
+
+
+@functools.lru_cache(maxsize=64)
+def _crossfade_weights(overlap: int, blend_window: str, dtype: torch.dtype,
+                       device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The incoming and outgoing segments' crossfade weights over an overlap and their sum (`segment_windows`'s)."""
+    w_in = fade_in(overlap, blend_window, dtype=dtype, device=device)
+    w_out = w_in.flip(0)
+    return w_in, w_out, w_out + w_in
 
 
 def _check_overlap(overlap: int, segment_length: int) -> None:

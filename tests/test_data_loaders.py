@@ -151,3 +151,35 @@ def test_humanml3d_index_needs_its_columns(tmp_path):
     index.write_text("source_path,start_frame,new_name\nx,0,a.npy\n")
     with pytest.raises(ValueError, match="missing column 'end_frame'"):
         loaders.read_humanml3d_index(index)
+
+
+def test_aist_folder_reads_motion_files_only_and_counts_the_others(tmp_path, caplog):
+    import logging
+
+    for name in ("gBR_sBM_cAll_d04_mBR0_ch01.pkl", "gHO_sBM_cAll_d19_mHO0_ch02.pkl"):
+        _write_pickle(tmp_path / name, _aist_arrays(frames=4))
+    _write_pickle(tmp_path / "cameras.pkl", {"not": "a motion"})
+    (tmp_path / "ignore_list.txt").write_text("gBR_sBM_cAll_d04_mBR0_ch02\n")
+    (tmp_path / "keypoints3d").mkdir()
+    found = loaders.find_aist_motions(tmp_path)
+    assert [p.name for p in found.motions] == ["gBR_sBM_cAll_d04_mBR0_ch01.pkl", "gHO_sBM_cAll_d19_mHO0_ch02.pkl"]
+    assert [p.name for p in found.skipped] == ["cameras.pkl", "ignore_list.txt"]
+    with caplog.at_level(logging.WARNING, logger="dpa_edge.data.loaders"):
+        clips = loaders.load_aist(tmp_path)
+    assert [c.label for c in clips] == ["break", "house"]
+    assert "read 2 AIST++ motion files, skipped 2 other files (cameras.pkl, ignore_list.txt)" in caplog.text
+
+
+def test_folders_without_motion_files_say_what_was_expected(tmp_path):
+    (tmp_path / "motions").mkdir()
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(ValueError, match=r"holds no AIST\+\+ motion files: expected \*\.pkl files named by a genre "
+                                         r"code .* found 1 other files \(notes\.txt\); it has a motions/ subfolder"):
+        loaders.load_aist(tmp_path)
+    np.savez(tmp_path / "motions" / "shape.npz", betas=np.zeros(16))
+    with pytest.raises(ValueError, match=r"holds no AMASS motion files: expected \*_poses\.npz or \*_stageii\.npz "
+                                         r"\(SMPL-H, SMPL-X\) in it or its subfolders, found 1 other npz files "
+                                         r"\(shape\.npz\)"):
+        loaders.load_amass(tmp_path)
+    with pytest.raises(FileNotFoundError, match="AMASS folder not found"):
+        loaders.load_amass(tmp_path / "none")

@@ -2,13 +2,14 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from dpa_edge import evaluate
-from dpa_edge.classifier import MotionClassifier, rise_length, transition_metrics
+from dpa_edge.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import MinMaxNormalizer, motion_to_features
@@ -127,11 +128,12 @@ def test_transition_pairs_and_guidance_choices():
         evaluate.make_guidance("cosine")
     with pytest.raises(ValueError, match="`frame_time`"):
         evaluate.CompareConfig(frame_time="120")
-    prior = {**evaluate.DEFAULT_MDPA, "prior_weight": 1.0, "reference_schedule": "sine"}
+    prior = {**evaluate.DEFAULT_MDPA.as_dict(), "prior_weight": 1.0, "reference_schedule": "sine"}
     guidance = evaluate.make_guidance("mdpa", mdpa=evaluate.CompareConfig(mdpa=prior).mdpa)
     assert guidance.config.reference_schedule == "sine" and guidance.config.prior_weight == 1.0
     with pytest.raises(ValueError, match=r"`mdpa` takes .* got \['lr'\]"):
-        evaluate.CompareConfig(mdpa={**evaluate.DEFAULT_MDPA, "lr": 0.1})
+        evaluate.CompareConfig(mdpa={**evaluate.DEFAULT_MDPA.as_dict(), "lr": 0.1})
+    assert evaluate.CompareConfig(mdpa=prior).mdpa == evaluate.MDPAOptions(prior_weight=1.0, reference_schedule="sine")
 
 
 def toy_windows(per_class: int = 8) -> WindowSet:
@@ -175,6 +177,8 @@ def test_compare_end_to_end_writes_every_method(tiny_run, tmp_path):
     path = evaluate.write_json(results, tmp_path / "out.json")
     loaded = json.loads(path.read_text())
     assert set(loaded) == {"ground_truth", "methods", "config"}
+    # the M-DPA knobs are written as the dict of the set ones (MDPAOptions.as_dict), as when they were a dict
+    assert loaded["config"]["mdpa"] == {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
     assert "FID_k" in evaluate.format_table(results)
     figures = evaluate.plot_figures(results, tmp_path / "plots")
     assert [p.name for p in figures] == ["weights.png", "energy.png", "target_probability.png"]
@@ -217,7 +221,7 @@ def test_parser_builds_the_config():
                                                "--trust-region", "0", "--methods", "sine", "mdpa"])
     config = evaluate._config_from_args(args)
     assert config.num_clips == 12 and config.num_segments == 4 and config.targets == ("dance",)
-    assert config.mdpa["trust_region"] is None and config.methods == ("sine", "mdpa")
+    assert config.mdpa == evaluate.MDPAOptions(trust_region=None) and config.methods == ("sine", "mdpa")
     config = evaluate._config_from_args(evaluate.build_parser().parse_args(["--hold-target", "2", "--methods", "step",
                                                                             "--stitching", "average"]))
     assert config.hold_target == 2 and config.methods == ("step",) and config.stitching == "average"
@@ -420,12 +424,82 @@ def test_waypoint_recognition_reads_the_segment_and_its_own_frames():
 def test_the_command_line_defaults_to_the_shipped_classifiers():
     parser = evaluate.build_parser()
     classes = ("everyday", "dance")
-    folder, fine, use_fine = evaluate.classifier_folders(parser.parse_args([]), 30, classes)
+    def folders(argv, window):
+        args = parser.parse_args(argv)
+        return evaluate.classifier_folders(args.classifier, args.fine_classifier, args.fine_frames, window, classes)
+
+    folder, fine, use_fine = folders([], 30)
     assert (folder, fine, use_fine) == (evaluate.DEFAULT_CLASSIFIER_DIR, evaluate.DEFAULT_FINE_CLASSIFIER_DIR, True)
     for directory, window in ((folder, 30), (fine, 10)):
         loaded = evaluate.load_classifier(directory, frames=window)
         assert loaded.config.window == window and set(classes) <= set(loaded.classes)
-    no_fine = parser.parse_args(["--fine-classifier", "none"])
-    assert evaluate.classifier_folders(no_fine, 30, classes)[1:] == (None, False)
+    assert folders(["--fine-classifier", "none"], 30)[1:] == (None, False)
     # a model or window the shipped ones do not fit trains its own (None), as without them
-    assert evaluate.classifier_folders(parser.parse_args(["--fine-frames", "5"]), 20, classes)[:2] == (None, None)
+    assert folders(["--fine-frames", "5"], 20)[:2] == (None, None)
+
+
+def test_a_models_own_classifier_is_cached_with_its_accuracy_and_reused_for_the_same_data(tmp_path):
+    from dpa_edge.classifier import CLASSIFIER_RECORD, cache_folders, cached_classifier
+
+    train, test = toy_windows(), toy_windows(per_class=4)
+    folder, fine_folder = cache_folders(tmp_path / "model", 4)
+    assert (folder.name, fine_folder.name) == ("classifier", "classifier_4f")
+    lines = []
+    data = {"dataset": "aist_amass", "aist_dir": "/data/aist"}
+    trained, record = cached_classifier(folder, train, test, data=data, report=lines.append)
+    assert not record["reused"] and "trained on 24 training windows" in lines[0] and f"saved in {folder}" in lines[0]
+    saved = json.loads((folder / CLASSIFIER_RECORD).read_text())
+    assert saved["data"] == data and saved["classes"] == list(CLASSES) and saved["window"] == L
+    assert saved["held_out"] == held_out_accuracy(trained, test) == record["held_out"]
+    assert sum(saved["held_out"]["count"].values()) == 12 and "on 12 windows" in lines[0]
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]  # the staging folder is gone
+    again, record = cached_classifier(folder, train, test, data=data, report=lines.append)
+    assert record["reused"] and "reusing" in lines[1]
+    assert all(torch.equal(a, b) for a, b in zip(trained.state_dict().values(), again.state_dict().values()))
+    # other data (or another window) trains a new one over the cached one
+    _, record = cached_classifier(folder, train, test, data={**data, "aist_dir": "/other"}, report=lines.append)
+    assert not record["reused"] and "trained with another data" in lines[2]
+    assert json.loads((folder / CLASSIFIER_RECORD).read_text())["data"]["aist_dir"] == "/other"
+    fine, record = cached_classifier(fine_folder, train, test, data=data, frames=4, report=lines.append)
+    assert fine.config.window == 4 and sum(record["held_out"]["count"].values()) == 12 * (L // 4)
+    # without a folder, or on a process that must not write, nothing is saved
+    _, record = cached_classifier(tmp_path / "elsewhere", train, test, data=data, save=False)
+    assert not (tmp_path / "elsewhere").exists() and not record["reused"]
+
+
+def test_held_out_accuracy_reads_windows_of_a_subset_of_the_classifiers_classes():
+    windows = toy_windows(per_class=2)
+    classifier = MotionClassifier(classes=("jump", "other", *CLASSES[:2]), hidden=4, window=4).eval()
+    subset = WindowSet(windows.local_rotations, windows.root_positions, windows.labels, CLASSES, windows.clip_names)
+    scores = held_out_accuracy(classifier, subset)
+    assert scores["count"] == {"jump": 2, "other": 0, "everyday": 2, "dance": 2}
+    with pytest.raises(ValueError, match=r"not the windows' classes \['floor'\]"):
+        held_out_accuracy(classifier, WindowSet(windows.local_rotations, windows.root_positions,
+                                                         windows.labels, ("everyday", "dance", "floor"),
+                                                         windows.clip_names))
+
+
+def test_the_class_checks_name_the_class_its_counts_and_what_to_do():
+    from dpa_edge.data.sources import SplitWindows, summarize_windows
+
+    train, test = toy_windows(), toy_windows(per_class=2)
+    keep = test.labels != 2
+    keep[torch.nonzero(test.labels == 2)[0]] = True  # one held-out window of jump
+    test = WindowSet(test.local_rotations[keep], test.root_positions[keep], test.labels[keep], CLASSES,
+                     tuple(n for n, k in zip(test.clip_names, keep.tolist()) if k))
+    split = SplitWindows(train, test, summarize_windows(train, test))
+    evaluate.check_compare_classes(split, ["everyday", "dance"], "model")
+    with pytest.raises(ValueError, match=r"class 'jump' has 1 held-out window \(from 1 held-out sequence; training "
+                                         r"has 1 sequence, 8 windows\) and needs at least 2 .* Leave such a class out "
+                                         r"\(--source, --target\)"):
+        evaluate.check_compare_classes(split, ["everyday", "jump"], "model")
+    evaluate.check_compare_classes(split, ["everyday", "dance"], "model", share_matched=True)  # 1 is enough there
+
+
+def test_classifier_folders_fall_back_to_the_models_cache():
+    classes = ("break", "everyday")  # not the shipped classifiers' classes
+    assert evaluate.classifier_folders(None, None, 10, 150, classes, "m") == (
+        Path("m") / "classifier", Path("m") / "classifier_10f", True)
+    assert evaluate.classifier_folders(None, "none", 10, 150, classes, "m")[1:] == (None, False)
+    shipped = evaluate.classifier_folders(None, None, 10, 30, ("everyday", "dance"), "m")
+    assert shipped[:2] == (evaluate.DEFAULT_CLASSIFIER_DIR, evaluate.DEFAULT_FINE_CLASSIFIER_DIR)

@@ -159,3 +159,32 @@ def test_root_velocity_normalizer_spans_the_steps_and_saves_its_mode(tmp_path):
     velocity.save_pretrained(tmp_path)
     assert rep.MinMaxNormalizer.from_pretrained(tmp_path).root_velocity is True
     assert rep.sampler_root_channels(velocity) == () and rep.sampler_root_channels(absolute) == rep.ROOT_CHANNELS
+
+
+def _features(frames=8, joints=22, seed=0):
+    local, root = _motion(frames, joints, seed)
+    return rep.motion_to_features(local, root).float()
+
+
+def test_rotation_projection_makes_proper_rotations_and_keeps_real_features():
+    data = torch.stack([_features(seed=s) for s in range(3)])
+    norm = rep.MinMaxNormalizer.fit(data)
+    project = rep.rotation_projection(norm)
+    real = norm.normalize(data)
+    torch.testing.assert_close(project(real), real, rtol=0, atol=1e-5)  # already proper rotations: unchanged
+    noisy = real + 0.3 * torch.randn(real.shape, generator=torch.Generator().manual_seed(1))
+    out = project(noisy)
+    start = rep.NUM_CONTACTS + len(rep.ROOT_CHANNELS)
+    assert torch.equal(out[..., :start], noisy[..., :start])  # contacts and root untouched
+    _, _, d6 = rep.split_features(norm.unnormalize(out))
+    rows = d6.unflatten(-1, (2, 3))
+    inside = (out[..., start:].abs() < 1 - 1e-6).unflatten(-1, (-1, 6)).all(-1)  # not clipped to the range
+    assert inside.float().mean() > 0.5
+    torch.testing.assert_close(rows.norm(dim=-1)[inside], torch.ones_like(rows.norm(dim=-1)[inside]), atol=1e-4,
+                               rtol=0)
+    torch.testing.assert_close((rows[..., 0, :] * rows[..., 1, :]).sum(-1)[inside],
+                               torch.zeros_like(rows[..., 0, 0][inside]), atol=1e-4, rtol=0)
+    _, _, before = rep.split_features(norm.unnormalize(noisy))
+    assert (before.unflatten(-1, (2, 3)).norm(dim=-1) - 1).abs().max() > 0.1  # there was something to project
+    again = project(out)[..., start:].unflatten(-1, (-1, 6))  # idempotent where the range did not clip
+    torch.testing.assert_close(again[inside], out[..., start:].unflatten(-1, (-1, 6))[inside], rtol=0, atol=1e-5)

@@ -3,7 +3,13 @@ import torch
 from diffusers import DDIMScheduler
 
 from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import ROOT_CHANNELS, feature_dim
+from dpa_edge.representation import (
+    ROOT_CHANNELS,
+    MinMaxNormalizer,
+    feature_dim,
+    rotation_projection,
+    sampler_root_channels,
+)
 from dpa_edge.sampling import (
     NULL_CLASS,
     edge_sampling_preset,
@@ -117,3 +123,10 @@ def test_edge_preset_glue():
     assert preset.sampler.root_channels == ROOT_CHANNELS and preset.num_inference_steps == 50
     with pytest.raises(ValueError, match=r"`segment_length` must be in \[1, 16\]"):
         edge_sampling_preset(_class_model(), segment_length=20)
+    assert preset.sampler.denoised_fn is None  # EDGE's sampler as it is
+    x = torch.randn(64, F, generator=torch.Generator().manual_seed(0))
+    normalizer = MinMaxNormalizer.fit(x)
+    projected = edge_sampling_preset(_class_model(), normalizer=normalizer).sampler
+    assert projected.root_channels == sampler_root_channels(normalizer)
+    estimate = torch.rand(2, 3, 16, F, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    torch.testing.assert_close(projected.denoised_fn(estimate), rotation_projection(normalizer)(estimate))

@@ -50,7 +50,7 @@ def test_config_round_trips_through_dict_and_json(tmp_path):
         assert TrainConfig.from_dict(config.to_dict()) == config
         assert TrainConfig.from_json(config.to_json(tmp_path / "c.json")) == config
     assert PRESETS["paper"].num_layers == 8 and PRESETS["paper"].batch_size == 512
-    assert PRESETS["paper"].window == 150 and PRESETS["paper"].num_classes == 11
+    assert PRESETS["paper"].window == 150 and PRESETS["paper"].num_classes is None  # any subset of the genres
 
 
 def test_config_errors_name_the_argument_and_the_choices():
@@ -170,6 +170,8 @@ def test_time_limit_and_sigterm_stop_with_a_checkpoint_and_a_model(tmp_path, win
     timed = run(replace(TINY, max_steps=10_000), tmp_path / "timed", windows, max_minutes=1e-4)
     assert timed.stop_reason == "time_limit" and 1 <= timed.step < 10_000
     assert load_checkpoint(tmp_path / "timed" / training.CHECKPOINT_FILE)["step"] == timed.step
+    history = json.loads(timed.log_path.read_text())["history"]  # stopped between log entries: still logged
+    assert history and history[-1]["step"] == timed.step
 
     one_step = training._one_step
 

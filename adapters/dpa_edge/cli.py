@@ -1,15 +1,18 @@
 """``dpa-motion``: class-to-class motion transitions from the command line (and the functions behind it).
 
-Subcommands: ``classes``, ``transition``, ``compare`` (evaluation, `dpa_edge.evaluate`), ``train``
-(`dpa_edge.train`) and ``demo``. Sampling is EDGE's own long-form sampler (`edge_sampling_preset`: DDIM,
-cosine schedule, eta 1, overlap L/2, eps re-derived from the clipped x0) with the model's segment length;
-only the mixing weights differ between methods. ``transition`` goes from ``--source`` to ``--target`` or along
-a ``--timeline`` of classes (`dpa_edge.timelines`: at segment indices, ``everyday:0,dance:4,martial:8``, or evenly
-spaced, ``everyday,dance,martial``), and may ``--continue-from`` a motion clip (`dpa_edge.continuation`: the
-output starts with the clip's last frames) or ``--stream W`` a long sequence window by window
-(`LongRangeSampler.stream`: one window's memory and time per segment). Mistakes a person can make (an unknown
-class, method or file type, a bad model directory or clip, a malformed timeline, fewer than 2 segments, 0 steps,
-a window under 2 segments) end with a message, a non-zero exit code and no output file.
+Subcommands: ``classes``, ``transition``, ``calibrate`` (the model's response for a pace, `dpa_edge.calibration`),
+``compare`` (evaluation, `dpa_edge.evaluate`), ``train`` (`dpa_edge.train`) and ``demo``. Sampling is EDGE's own
+long-form sampler (`edge_sampling_preset`: DDIM, cosine schedule, eta 1, overlap L/2, eps re-derived from the
+clipped x0) with the model's segment length; only the mixing weights differ between methods. ``transition`` goes
+from ``--source`` to ``--target`` or along a ``--timeline`` of classes (`dpa_edge.timelines`: at segment indices,
+``everyday:0,dance:4,martial:8``, or evenly spaced, ``everyday,dance,martial``), and may ``--continue-from`` a
+motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames) or ``--stream W`` a long
+sequence window by window (`LongRangeSampler.stream`: one window's memory and time per segment). ``--method
+calibrated --profile P`` sets the pace (`dpa_guidance.pace`): the perceived progress follows the profile P
+(``linear``, ``ease-in-out`` or values ``0,...,1``) through the model folder's ``calibration.json``, which
+``calibrate`` writes. Mistakes a person can make (an unknown class, method, profile or file type, a bad model
+directory or clip, a malformed timeline, fewer than 2 segments, 0 steps, a window under 2 segments, a pace for a
+model without calibration) end with a message, a non-zero exit code and no output file.
 """
 
 from __future__ import annotations
@@ -19,8 +22,9 @@ import importlib
 import math
 import sys
 import time
+import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -28,6 +32,7 @@ import numpy as np
 import torch
 
 from dpa_edge.assembly import AssembledMotion
+from dpa_edge.calibration import DEFAULT_GRID, DEFAULT_SAMPLES, calibrate_model, calibrated_pace, calibration_path
 from dpa_edge.continuation import CLIP_EXTENSIONS, Clip, read_clip
 from dpa_edge.export import (
     GLTF_EXTENSIONS,
@@ -38,18 +43,20 @@ from dpa_edge.export import (
     write_motion,
     write_video,
 )
-from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, make_guidance
+from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.methods import check_method as _check_method_name
 from dpa_edge.options import add_model_option, add_quiet_option, add_seed_option
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_edge.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_guidance import SampleResult, StreamedSegment
+from dpa_guidance.pace import DEFAULT_PROFILE, PROFILES, Profile, parse_profile
 from dpa_guidance.stitching import STITCHINGS, overlap_add
 from dpa_guidance.timeline import check_timeline_indices
 
 if TYPE_CHECKING:  # matplotlib is imported only when something is rendered
     from dpa_edge.render import Panel
+    from dpa_guidance.pace import CalibratedSchedule
 
 __all__ = [
     "METHODS",
@@ -74,6 +81,8 @@ DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
 DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
 
 DEFAULT_SEGMENTS, DEFAULT_STEPS = 6, 50
+TRANSITION_METHODS = METHODS + PACE_METHODS
+"""The methods of ``dpa-motion transition``: `METHODS` and the calibrated schedule of a pace."""
 
 
 class UsageError(ValueError):
@@ -147,6 +156,7 @@ class Transition:
     trust_region: float | None = None  # M-DPA's (exact solver) radius around the ramp; None: none
     stitching: str = DEFAULT_STITCHING  # how the segments' predictions were joined (`dpa_guidance.stitching`)
     continuation_blend_frames: int = 0  # generated frames after the clip that its final residual fades into
+    profile: str | None = None  # the requested pace of ``calibrated`` (`dpa_guidance.pace`): a name or "0.0,...,1.0"
 
     @property
     def weights(self) -> torch.Tensor:
@@ -193,6 +203,7 @@ class Transition:
             "lam": self.lam, "frame_weights": self.frame_weights(), "known_frames": self.known_frames,
             "stitching": self.stitching,
             **({} if self.method != "mdpa" else {"trust_region": str(self.trust_region or "none")}),
+            **({} if self.profile is None else {"profile": self.profile}),
             **({} if self.timeline is None else {"timeline": format_timeline(self.timeline)}),
             **({} if self.continued_from is None else {"continued_from": self.continued_from,
                                                        "continuation_blend_frames": self.continuation_blend_frames}),
@@ -253,8 +264,9 @@ def generate_transition(
     continue_from: Clip | str | Path | None = None,
     stitching: str = DEFAULT_STITCHING,
     window_segments: int | None = None,
-    commit_segments: int = 1,
+    commit_segments: int | None = None,
     trust_region: float | None = None,
+    profile: Profile | None = None,
 ) -> Transition:
     """Sample one transition with EDGE's sampler and the given mixing method (`dpa_edge.pipeline`'s pipeline).
 
@@ -280,18 +292,61 @@ def generate_transition(
             jolt at the seams), ``"average"`` or ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head).
         window_segments: stream the sequence (`LongRangeSampler.stream`) with windows of this many segments
             (>= 2); None samples all K segments together. A window of K or more segments is the unstreamed run.
-        commit_segments: segments committed per window when streaming, 1 .. window_segments - 1.
+        commit_segments: segments committed per window when streaming, 1 .. window_segments - 1; None: W - 1
+            (`dpa_guidance.sampling.default_commit`: one segment of look-ahead, the fastest).
         trust_region: M-DPA's radius around the ramp (`make_guidance`); None keeps the evaluation's (0.2). Over
             many segments, and in a streamed window without a pin, only a radius keeps the weights on the ramp.
+        profile: the pace of ``method="calibrated"`` (`PACE_METHODS`): a progress profile of
+            `dpa_guidance.pace.PROFILES` or values from 0 to 1 (None: ``"linear"``), read through the model folder's
+            calibration (`dpa_edge.calibration.calibrated_pace`); refused for the other methods.
+
+    Raises:
+        UsageError: a profile without ``"calibrated"``, ``"calibrated"`` along a timeline of more than two classes,
+            a model folder without calibration (the message says how to make one) or a pair it cannot pace.
     """
     from dpa_edge.pipeline import MotionTransitionPipeline  # the pipeline builds on this module
 
     pipeline = MotionTransitionPipeline.from_motion_model(motion_model)
     pipeline.set_progress_bar_config(disable=not progress)
-    return pipeline(source, target, num_segments, method, num_inference_steps, torch.Generator().manual_seed(seed),
-                    timeline, continue_from, guidance_scale=guidance_scale, lam=lam, stitching=stitching,
-                    trust_region=trust_region, window_segments=window_segments,
-                    commit_segments=commit_segments).transition
+    guidance, options = method, dict(guidance_scale=guidance_scale, lam=lam, stitching=stitching,
+                                     trust_region=trust_region)  # fmt: skip
+    if method in PACE_METHODS:
+        pace = _calibrated_pace(motion_model, source, target, timeline, profile, guidance_scale)
+        guidance = make_guidance(method, guidance_scale, stitching=stitching, lam=lam, pace=pace)
+        options = dict.fromkeys(options)  # the guider holds them
+    elif profile is not None:
+        raise UsageError(f"--profile sets the pace of --method {PACE_METHODS[0]}, not of --method {method}")
+    transition = pipeline(source, target, num_segments, guidance, num_inference_steps,
+                          torch.Generator().manual_seed(seed), timeline, continue_from, **options,
+                          window_segments=window_segments, commit_segments=commit_segments).transition
+    if method in PACE_METHODS:
+        shown = DEFAULT_PROFILE if profile is None else profile
+        transition = replace(transition, profile=shown if isinstance(shown, str) else ",".join(map(str, shown)))
+    return transition
+
+
+def _calibrated_pace(motion_model: PretrainedModel, source: str | None, target: str | None,
+                     timeline: Sequence[tuple[str, int]] | None, profile: Profile | None,
+                     guidance_scale: float | str) -> CalibratedSchedule:  # fmt: skip
+    """The calibrated schedule of the transition's pair (`dpa_edge.calibration.calibrated_pace`), as UsageErrors."""
+    resolve_segments(source, target, timeline, None)  # the pair or the timeline, not both or neither
+    if timeline is not None:
+        if len(timeline) != 2:
+            raise UsageError(f"--method {PACE_METHODS[0]} paces one pair: give --source and --target, or a timeline "
+                             f"of two classes, not {format_timeline(timeline)}")
+        source, target = timeline[0][0], timeline[-1][0]
+    class_id(motion_model, source)  # an unknown name: the model's list
+    class_id(motion_model, target)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            pace = calibrated_pace(motion_model, source, target, DEFAULT_PROFILE if profile is None else profile,
+                                   guidance_scale)  # fmt: skip
+    except (OSError, ValueError) as error:
+        raise UsageError(str(error)) from None
+    for warning in caught:  # another guidance scale than the calibration's: said, not refused
+        print(f"dpa-motion: warning: {warning.message}", file=sys.stderr)
+    return pace
 
 
 def _streamed(committed: Sequence[StreamedSegment], window_segments: int, commit_segments: int,
@@ -302,13 +357,13 @@ def _streamed(committed: Sequence[StreamedSegment], window_segments: int, commit
     return segments, StreamedRun(window_segments, commit_segments, weights, timesteps.clone())
 
 
-def _check_stream(window_segments: int | None, commit_segments: int, continuing: bool) -> None:
+def _check_stream(window_segments: int | None, commit_segments: int | None, continuing: bool) -> None:
     """UsageErrors for a window under 2 segments, a commit count outside 1 .. W - 1, or streaming a continuation."""
     if window_segments is None:
         return
     if window_segments < 2:
         raise UsageError(f"--stream must be at least 2 segments per window, got {window_segments}")
-    if not 1 <= commit_segments <= window_segments - 1:
+    if commit_segments is not None and not 1 <= commit_segments <= window_segments - 1:
         raise UsageError(f"--commit must be between 1 and --stream - 1 = {window_segments - 1}, got {commit_segments}")
     if continuing:
         raise UsageError("--stream cannot continue a clip (--continue-from): give one or the other")
@@ -365,7 +420,13 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         check_extension(out)
     except ValueError as error:
         raise UsageError(str(error)) from None
-    check_method(args.method)  # refuse an unknown method, layout or clip before loading anything
+    try:  # refuse an unknown method, profile, layout or clip before loading anything
+        _check_method_name(args.method, TRANSITION_METHODS)
+        profile = None if args.profile is None else parse_profile(args.profile)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if profile is not None and args.method not in PACE_METHODS:
+        raise UsageError(f"--profile sets the pace of --method {PACE_METHODS[0]}, not of --method {args.method}")
     timeline = None if args.timeline is None else timeline_arg(args.timeline, args.segments)
     _check_counts(resolve_segments(args.source, args.target, timeline, args.segments), args.steps)
     _check_stream(args.stream, args.commit, args.continue_from is not None)
@@ -378,7 +439,7 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
         args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
         stitching=args.stitching, window_segments=args.stream, commit_segments=args.commit,
-        trust_region=args.trust_region,
+        trust_region=args.trust_region, profile=profile,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
@@ -389,6 +450,55 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         print(f"wrote {written} ({transition.motion.num_frames} frames{continued}{streamed}, {transition.method}, "
               f"{layout}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
     return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    """Measure the model's response per class pair (`dpa_edge.calibration.calibrate_model`) and save it."""
+    from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR, load_classifier
+
+    out = calibration_path(DEFAULT_MODEL_DIR if args.model is None else args.model) if args.out is None \
+        else Path(args.out)  # fmt: skip
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {str(out)!r}: the folder {str(out.parent)!r} does not exist")
+    if args.samples < 1 or args.steps < 1:
+        raise UsageError(f"--samples and --steps must be at least 1, got {args.samples} and {args.steps}")
+    motion_model = load_motion_model(args.model)
+    classes = None if args.classes is None else [name.strip() for name in args.classes.split(",")]
+    for name in classes or ():
+        class_id(motion_model, name)
+    if classes is not None and len(set(classes)) < 2:
+        raise UsageError(f"--classes needs at least 2 different classes, got {args.classes!r}")
+    folder = DEFAULT_CLASSIFIER_DIR if args.classifier is None else args.classifier
+    if not (Path(folder) / "config.json").is_file():
+        raise UsageError(f"--classifier {str(folder)!r} holds no classifier (no config.json); the shipped instrument "
+                         f"is {DEFAULT_CLASSIFIER_DIR}")
+    try:
+        classifier = load_classifier(folder)
+    except Exception as error:  # a corrupt folder fails in many ways (JSON, safetensors, shapes): name the folder
+        raise UsageError(f"cannot load the classifier in {str(folder)!r}: {error}") from error
+    command = "dpa-motion " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name == "dpa-motion" else None
+    try:
+        calibration = calibrate_model(motion_model, classifier, folder, args.grid, args.samples, args.seed, args.steps,
+                                      classes=classes, command=command, say=None if args.quiet else print)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    calibration.save(out)
+    if not args.quiet:
+        cost = calibration.metadata["cost"]
+        print(f"wrote {out} ({len(calibration.pairs)} pairs x {len(calibration.weights)} weights x {args.samples} "
+              f"samples, {cost['wall_time_s']:.0f} s on {cost['device']} with {cost['torch_threads']} threads)")
+    return 0
+
+
+def _grid(text: str) -> tuple[float, ...]:
+    """Parse ``--grid``: comma-separated weights from 0 to 1, increasing."""
+    from dpa_guidance.pace import check_response_grid
+
+    try:
+        return check_response_grid(float(value) for value in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error).replace("could not convert string to float", "not a number")) \
+            from None  # fmt: skip
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -564,7 +674,13 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--continue-from", metavar="CLIP",
                             help=f"continue this motion ({', '.join(CLIP_EXTENSIONS)}): the output starts with its "
                                  "last frames")  # fmt: skip
-    transition.add_argument("--method", default="mdpa", help=f"one of {', '.join(METHODS)} (default %(default)s)")
+    transition.add_argument("--method", default="mdpa",
+                            help=f"one of {', '.join(TRANSITION_METHODS)} (default %(default)s; calibrated: the pace "
+                                 "of --profile, from the model's calibration.json)")
+    transition.add_argument("--profile", metavar="P",
+                            help=f"with --method calibrated: the perceived progress over the segments, "
+                                 f"{' or '.join(PROFILES)} (default {DEFAULT_PROFILE}) or values from 0 to 1, "
+                                 "non-decreasing (e.g. 0,0.1,0.5,0.9,1)")
     transition.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="denoising steps (default %(default)s)")
     add_seed_option(transition)
     transition.add_argument("--guidance-scale", type=_guidance_scale, default=DEFAULT_GUIDANCE_SCALE,
@@ -579,12 +695,34 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--stream", type=int, metavar="W",
                             help="generate window by window, W segments at a time (memory and time per segment of "
                                  "one window, for long sequences); the output has no per-step energy records")
-    transition.add_argument("--commit", type=int, default=1, metavar="C",
-                            help="with --stream: segments kept per window, 1 .. W - 1 (default %(default)s)")
+    transition.add_argument("--commit", type=int, metavar="C",
+                            help="with --stream: segments kept per window, 1 .. W - 1 (default W - 1: one segment "
+                                 "of look-ahead, the fastest; smaller looks further ahead and costs W / C)")
     add_model_option(transition)
     add_quiet_option(transition)
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
     transition.set_defaults(run=_cmd_transition)
+
+    calibrate = commands.add_parser("calibrate", help="measure the model's response per class pair for a pace "
+                                                      "(--method calibrated): writes calibration.json")
+    add_model_option(calibrate)
+    calibrate.add_argument("--out", type=Path, help="the file to write (default: calibration.json in the model "
+                                                    "folder, where --method calibrated reads it)")
+    calibrate.add_argument("--grid", type=_grid, default=DEFAULT_GRID, metavar="W,W,...",
+                           help="the fixed weights, from 0 to 1, increasing (default "
+                                f"{','.join(f'{w:g}' for w in DEFAULT_GRID)})")
+    calibrate.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+                           help="segments per pair and weight (default %(default)s)")
+    calibrate.add_argument("--steps", type=int, default=DEFAULT_STEPS,
+                           help="denoising steps (default %(default)s, as transition's)")
+    calibrate.add_argument("--classes", metavar="CLASS,CLASS,...",
+                           help="calibrate the ordered pairs of these classes only (default: all the model's)")
+    calibrate.add_argument("--classifier", type=Path, metavar="DIR",
+                           help="the instrument (default: the shipped full-window classifier, "
+                                "dpa_edge/pretrained/classifier)")
+    add_seed_option(calibrate)
+    add_quiet_option(calibrate)
+    calibrate.set_defaults(run=_cmd_calibrate)
 
     for command, what in DELEGATED_HELP.items():
         commands.add_parser(command, add_help=False, help=f"{what} (options: dpa-motion {command} --help)")

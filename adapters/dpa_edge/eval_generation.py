@@ -21,15 +21,16 @@ from accelerate.utils import gather_object
 
 from dpa_edge.methods import make_guidance
 from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, sampler_root_channels
+from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_edge.sampling import make_model_fn
 from dpa_guidance import LongRangeSampler, edge_scheduler
 
 if TYPE_CHECKING:
+    from dpa_edge.data.windows import WindowSet
     from dpa_edge.evaluate import CompareConfig
 
-__all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "generate", "make_sampler", "pair_conditions",
-           "process_state"]
+__all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "check_inputs", "generate", "make_sampler",
+           "pair_conditions", "process_state"]
 
 NOISE_SEED_OFFSET = 10_000_019
 """Per-call step-noise generators are seeded ``seed + NOISE_SEED_OFFSET + first sequence id``."""
@@ -45,6 +46,16 @@ class Generation:
     feature_dim: int
     config: CompareConfig
     device: torch.device
+
+
+def check_inputs(model: DanceDecoder, classes: Sequence[str], windows: WindowSet) -> None:
+    """Refuse a model whose classes or segment length do not match the classes and the data windows."""
+    if not model.is_class_conditional or model.config.num_classes != len(classes):
+        raise ValueError(f"`model` must be class-conditioned on {len(classes)} classes ({list(classes)}), got "
+                         f"num_classes={model.config.num_classes}")
+    if windows.local_rotations.shape[1] != model.config.seq_len:
+        raise ValueError(f"the data windows have {windows.local_rotations.shape[1]} frames, the model's segments "
+                         f"{model.config.seq_len}")
 
 
 def _latents(ids: Sequence[int], seed: int, shape: tuple[int, ...]) -> torch.Tensor:
@@ -103,9 +114,14 @@ def process_state() -> PartialState:
 
 
 def make_sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, config: CompareConfig) -> LongRangeSampler:
-    """EDGE's DDIM sampler for `model`: overlap L/2, eps re-derived from the clipped x0 (stitching: the guidance's)."""
+    """EDGE's DDIM sampler for `model`: overlap L/2, eps re-derived from the clipped x0 (stitching: the guidance's).
+
+    With a normaliser, the x0 estimates' rotations are projected onto proper ones (`rotation_projection`), as in
+    `dpa-motion`.
+    """
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
                             overlap=length // 2, root_channels=root_channels, max_batch_size=config.max_batch_size,
-                            use_clipped_model_output=True)
+                            use_clipped_model_output=True,
+                            denoised_fn=None if normalizer is None else rotation_projection(normalizer))

@@ -1,8 +1,8 @@
 """The paper's evaluation (section 5.3, Table 1, section 6) and what it does not measure.
 
 `compare` runs Ground Truth, Linear, Sigmoid, Sine, M-DPA (exact, the default solver) and M-DPA (Adam, the
-paper's solver) with one model, one sampler (EDGE's DDIM, hard stitching, overlap L/2), one guidance scale
-and the same seeds, segments and stitching for every method. The protocol:
+paper's solver) with one model, one sampler (EDGE's DDIM, overlap L/2), one guidance scale and the same
+seeds, segments and stitching (`CompareConfig.stitching`) for every method. The protocol:
 
 - N clips = windows after slicing: each long sequence of K segments (overlap L/2) is cross-fade assembled
   and re-sliced into single-segment windows with stride L/2, which gives K windows per sequence (the
@@ -17,35 +17,32 @@ and the same seeds, segments and stitching for every method. The protocol:
   from FK joint positions (`dpa_edge.metrics`; every FID is printed with its counts), the classifier's
   transition curves, the seams' velocity jumps and shape, control energy per denoising step.
 
-Protocol options for diagnosis (`benchmarks/diagnostics/results/compare_held_target.md`): ``hold_target=2``
-(``--hold-target 2``) holds the target over the last two segments for every method, so the whole last window is
-the target as the whole first one is the source (hard stitching gives the paper's pinned last segment only its
-last L - o frames); the ``step`` row (``--methods ... step``) switches to the target right after the source
-segment, the abrupt reference that per-window FID rewards. ``share_matched=True`` (``--share-matched``) also
-scores every row against data windows with the class mix the classifier reads in its own windows
-(`share_matched_draw`), which separates how data-like the windows are from which classes they show. A second
-transition instrument (``fine_classifier``, ``--fine-classifier DIR``, on by default): a classifier trained on
-10-frame pieces of the training windows, slid with that window, scores every row's transition again (``fine`` in
-each row, its own gradualness against linear's); the 30-frame instrument averages a whole segment, so a hard switch
-passes its rule. The command line uses the shipped classifiers by default (`DEFAULT_CLASSIFIER_DIR`,
-`DEFAULT_FINE_CLASSIFIER_DIR`, beside the default model); ``--fine-classifier none`` turns the fine one off.
-``stitching="average"`` (``--stitching average``) averages the overlapping predictions of every method instead of
-copying segment k's tail into k+1's head (`benchmarks/diagnostics/results/compare_average_stitching.md`).
+Options for diagnosis (`CompareConfig`; `benchmarks/diagnostics/`): ``hold_target``, the ``step`` row,
+``share_matched`` and ``stitching``. A second transition instrument (``fine_classifier``): a classifier of 10-frame
+pieces, slid with that window, scores every row's transition again (``fine``); the 30-frame one averages a whole
+segment, so a hard switch passes its rule. The command line uses the shipped classifiers by default
+(`DEFAULT_CLASSIFIER_DIR`, `DEFAULT_FINE_CLASSIFIER_DIR`, beside the default model; ``--fine-classifier none``: no
+fine one) when they fit the model; for another model's classes or segment length it trains both on the model's
+training split and caches them in the model folder (``MODEL/classifier``, ``MODEL/classifier_10f``, each with its
+held-out accuracy in ``accuracy.json``; reused while the data is the same).
+
+Any model, its own data: the command line's ground truth is the held-out split of the data the model was trained
+on (`dpa_edge.data.load_model_windows`: the folders its ``training.json`` records, or ``--aist-dir``,
+``--amass-dir``, ``--humanml3d-index``); every class check runs before the classifiers are trained (`prepare`).
 
 Generation (`dpa_edge.eval_generation`) shards the sequences over `accelerate` processes; the main process
-gathers, scores (`dpa_edge.eval_scoring`) and writes.
-
-Two optional rows (issue 9), M-DPA through a timeline of classes and M-DPA continuing real clips: `dpa_edge.eval_rows`.
+gathers, scores (`dpa_edge.eval_scoring`) and writes. Two optional rows, M-DPA through a timeline of classes and
+M-DPA continuing real clips: `dpa_edge.eval_rows`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import sys
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -55,14 +52,19 @@ from dpa_edge.checks import check_choice
 from dpa_edge.classifier import (
     DEFAULT_CLASSIFIER_DIR,
     DEFAULT_FINE_CLASSIFIER_DIR,
+    DEFAULT_FINE_FRAMES,
     MIN_RISE,
+    NO_FINE,
     RISE_LEVELS,
     MotionClassifier,
-    accuracy,
+    cached_classifier,
+    classifier_folders,
+    held_out_accuracy,
     load_classifier,
 )
+from dpa_edge.data.sources import SplitWindows, load_model_windows
 from dpa_edge.data.windows import WindowSet, cut_windows
-from dpa_edge.eval_generation import Generation, generate, make_sampler, process_state
+from dpa_edge.eval_generation import Generation, check_inputs, generate, make_sampler, process_state
 from dpa_edge.eval_rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
 from dpa_edge.eval_scoring import add_gradualness, clip_classes, feature_fps, ground_truth, score_method
 from dpa_edge.methods import (
@@ -71,12 +73,13 @@ from dpa_edge.methods import (
     DEFAULT_MDPA,
     DIAGNOSTIC_METHODS,
     EXTRA_ROWS,
-    MDPA_OPTIONAL_KNOBS,
+    MDPAOptions,
     make_guidance,
+    mdpa_options,
 )
 from dpa_edge.model import DanceDecoder
-from dpa_edge.options import add_model_option, add_quiet_option, add_seed_option
-from dpa_edge.pretrained import load_default, load_pretrained
+from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
+from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read them from here
     GRADUAL_FRACTION,
     SEAM_RADIUS,
@@ -94,50 +97,21 @@ from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read th
 from dpa_edge.report import format_table, plot_figures, plot_seams, write_json
 from dpa_edge.representation import FPS, MinMaxNormalizer
 from dpa_edge.sampling import DEFAULT_STITCHING, null_condition
-from dpa_edge.timelines import split_timeline
 from dpa_guidance.energy import STITCHINGS, check_stitching
 
-__all__ = [
-    "DEFAULT_CLASSIFIER_DIR",
-    "DEFAULT_FINE_CLASSIFIER_DIR",
-    "EXTRA_ROWS",
-    "FRAME_TIMES",
-    "METHODS",
-    "DIAGNOSTIC_METHODS",
-    "CompareConfig",
-    "build_parser",
-    "clip_classes",
-    "compare",
-    "continuation_clips",
-    "ground_truth_draws",
-    "gradualness",
-    "load_classifier",
-    "load_model",
-    "main",
-    "make_guidance",
-    "make_sampler",
-    "null_condition",
-    "plot_figures",
-    "process_state",
-    "write_json",
-    "parse_timeline_arg",
-    "protocol_counts",
-    "seam_frames",
-    "seam_metrics",
-    "share_matched_draw",
-    "timeline_waypoints",
-    "transition_pairs",
-    "velocity_jumps",
-    "waypoint_recognition",
+__all__ = [  # with names re-exported for the benchmarks and tests
+    "DEFAULT_CLASSIFIER_DIR", "DEFAULT_FINE_CLASSIFIER_DIR", "DEFAULT_MDPA", "DIAGNOSTIC_METHODS", "EXTRA_ROWS",
+    "FRAME_TIMES", "METHODS", "CompareConfig", "CompareInputs", "Instrument", "MDPAOptions", "build_parser",
+    "check_compare_classes", "classifier_folders", "clip_classes", "model_instrument", "prepare",
+    "compare", "continuation_clips", "ground_truth_draws", "gradualness", "load_classifier", "main", "make_guidance",
+    "make_sampler", "null_condition", "parse_timeline_arg", "plot_figures", "process_state", "protocol_counts",
+    "seam_frames", "seam_metrics", "share_matched_draw", "timeline_waypoints", "transition_pairs", "velocity_jumps",
+    "waypoint_recognition", "write_json",
 ]
 
 METHODS = COMPARE_METHODS
 """The compared methods in the table's order (`dpa_edge.methods.COMPARE_METHODS`; `CompareConfig.methods`)."""
 FRAME_TIMES = ("data", "reference")
-FINE_FRAMES = 10
-"""Default window of the fine transition instrument (`compare`'s ``fine_classifier``): a third of a second."""
-NO_FINE = "none"
-"""``--fine-classifier none``: no fine transition instrument (no ``fine`` scores)."""
 
 
 @dataclass(frozen=True)
@@ -151,7 +125,8 @@ class CompareConfig:
         source: the source class (default ``"everyday"`` if the model has it, else its first class).
         targets: target classes (default every other class).
         guidance_scale: the CFG weight of every method (EDGE's 2).
-        mdpa: M-DPA's knobs (`DEFAULT_MDPA` keys), for both solvers (the Adam solver ignores trust_region).
+        mdpa: M-DPA's knobs (`MDPAOptions`; a mapping of them is converted, `mdpa_options`), for both solvers
+            (the Adam solver ignores trust_region); the JSON's ``mdpa`` holds its set knobs (`MDPAOptions.as_dict`).
         num_inference_steps, eta: EDGE's DDIM (50 steps, eta 1).
         frame_time: ``"data"`` (1/fps of the data) or ``"reference"`` (1/60, the references').
         feature_set: ``"aist"`` (the references') or ``"paper"`` (the reconstruction).
@@ -164,7 +139,7 @@ class CompareConfig:
             segment only, as the paper does; its first o frames are then the previous segment's mix (hard
             stitching copies tails into heads), so the target holds L - o frames while the source holds L. 2 makes
             the ends symmetric (the whole last window is the target); the schedules then run over the first K - 1
-            segments. Not with the optional rows.
+            segments. Not with the optional rows (`benchmarks/diagnostics/results/compare_held_target.md`).
         timeline: class names of the ``mdpa-timeline`` row (3 to K of them; None: no such row).
         timeline_segments: their waypoint segments (default evenly spaced, `timeline_waypoints`).
         continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
@@ -172,7 +147,7 @@ class CompareConfig:
             windows (``fid_k_matched``, ``fid_m_matched``; `share_matched_draw`).
         stitching: how every method's mixed predictions agree on the overlaps (`dpa_guidance.stitching`):
             ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
-            segment k's tail overwrites k+1's head).
+            segment k's tail overwrites k+1's head; `benchmarks/diagnostics/results/compare_average_stitching.md`).
     """
 
     num_clips: int = 1000
@@ -181,7 +156,7 @@ class CompareConfig:
     source: str | None = None
     targets: tuple[str, ...] | None = None
     guidance_scale: float = DEFAULT_GUIDANCE_SCALE
-    mdpa: dict = field(default_factory=lambda: dict(DEFAULT_MDPA))
+    mdpa: MDPAOptions = DEFAULT_MDPA
     num_inference_steps: int = 50
     eta: float = 1.0
     frame_time: str = "data"
@@ -217,26 +192,11 @@ class CompareConfig:
                              f"between the source and the held target), got {self.hold_target}")
         if self.hold_target > 1 and (self.timeline is not None or self.continuation):
             raise ValueError("`hold_target` > 1 cannot be combined with the timeline or continuation rows")
-        extra = sorted(set(self.mdpa) - set(DEFAULT_MDPA) - set(MDPA_OPTIONAL_KNOBS))
-        if extra:
-            raise ValueError(f"`mdpa` takes {sorted(DEFAULT_MDPA)} (+ {', '.join(MDPA_OPTIONAL_KNOBS)}), got {extra}")
+        object.__setattr__(self, "mdpa", mdpa_options(self.mdpa))  # frozen: converted once, here
         if self.timeline is not None:
             timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
         elif self.timeline_segments is not None:
             raise ValueError("`timeline_segments` needs `timeline` (the class names of the waypoints)")
-
-
-# the comparison
-
-
-def _check_inputs(model: DanceDecoder, classes: Sequence[str], windows: WindowSet) -> None:
-    """Refuse a model whose classes or window length do not match the data."""
-    if not model.is_class_conditional or model.config.num_classes != len(classes):
-        raise ValueError(f"`model` must be class-conditioned on {len(classes)} classes ({list(classes)}), got "
-                         f"num_classes={model.config.num_classes}")
-    if windows.local_rotations.shape[1] != model.config.seq_len:
-        raise ValueError(f"the data windows have {windows.local_rotations.shape[1]} frames, the model's segments "
-                         f"{model.config.seq_len}")
 
 
 def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict,
@@ -244,7 +204,7 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
     """The JSON's ``config``: every protocol setting, stated."""
     length = model.config.seq_len
     return {
-        **asdict(config),
+        **asdict(config), "mdpa": config.mdpa.as_dict(),
         "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
         "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
         "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
@@ -286,7 +246,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
         main one return the same structure with empty ``methods``).
     """
     config = CompareConfig() if config is None else config
-    _check_inputs(model, classes, gt_windows)
+    check_inputs(model, classes, gt_windows)
     pairs = transition_pairs(classes, config.source, config.targets)
     length = model.config.seq_len
     counts = protocol_counts(config.num_clips, config.num_segments, length, length // 2, length // 2)
@@ -317,16 +277,6 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
 # command line
 
 
-def load_model(directory: str | Path | None = None) -> tuple[DanceDecoder, MinMaxNormalizer, tuple[str, ...]]:
-    """A model folder (`dpa_edge.pretrained.load_pretrained`) or, with None, the shipped default (`load_default`).
-
-    Returns:
-        ``(model in eval mode, normaliser, class names)``.
-    """
-    loaded = load_default() if directory is None else load_pretrained(directory)
-    return loaded.model, loaded.normalizer, loaded.classes
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m dpa_edge.evaluate`` (``dpa-motion compare``) arguments."""
     parser = argparse.ArgumentParser(prog="dpa-motion compare", description=__doc__.split("\n")[0])
@@ -338,16 +288,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, help="write the results here")
     parser.add_argument("--plots", type=Path, help="write the figures into this folder")
     add_model_option(parser)
+    add_data_options(parser)
     parser.add_argument("--classifier", type=Path,
                         help="classifier folder: loaded if present, else trained on the training split + saved "
-                             "(default: the shipped one, dpa_edge/pretrained/classifier)")
+                             "(default: the shipped one, dpa_edge/pretrained/classifier, when it knows the model's "
+                             "classes and segment length; else one trained on the model's training split, cached "
+                             "in MODEL/classifier)")
     parser.add_argument("--fine-classifier",
                         help="a second transition instrument on short windows (--fine-frames), the fine columns: "
                              "loaded if present, else trained on the training split cut to that length + saved "
-                             "(default: the shipped 10-frame one, dpa_edge/pretrained/classifier_10f; "
-                             f"'{NO_FINE}': no fine instrument)")
-    parser.add_argument("--fine-frames", type=int, default=FINE_FRAMES,
-                        help=f"window of the fine instrument in frames (default {FINE_FRAMES})")
+                             "(default: the shipped 10-frame one, dpa_edge/pretrained/classifier_10f, when it fits "
+                             f"the model, else one cached in MODEL/classifier_<frames>f; '{NO_FINE}': no fine "
+                             "instrument)")
+    parser.add_argument("--fine-frames", type=int, default=DEFAULT_FINE_FRAMES,
+                        help=f"window of the fine instrument in frames (default {DEFAULT_FINE_FRAMES})")
     parser.add_argument("--guidance-scale", type=float, default=DEFAULT_GUIDANCE_SCALE,
                         help="CFG weight of every method (default 2)")
     parser.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
@@ -360,11 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the last N segments are the target for every method (default 1, the paper's; 2: the "
                              "whole last window, symmetric with the source)")
     parser.add_argument("--batch-size", type=int, default=64, help="sequences per sample() call")
-    parser.add_argument("--lam", type=float, default=DEFAULT_MDPA["lam"], help="M-DPA overlap-cost weight")
-    parser.add_argument("--energy-weighting", default=DEFAULT_MDPA["energy_weighting"], help="M-DPA c_t")
-    parser.add_argument("--trust-region", type=float, default=DEFAULT_MDPA["trust_region"],
+    parser.add_argument("--lam", type=float, default=DEFAULT_MDPA.lam, help="M-DPA overlap-cost weight")
+    parser.add_argument("--energy-weighting", default=DEFAULT_MDPA.energy_weighting, help="M-DPA c_t")
+    parser.add_argument("--trust-region", type=float, default=DEFAULT_MDPA.trust_region,
                         help="M-DPA exact-solver trust region (default %(default)s; <= 0: none)")
-    parser.add_argument("--init", default=DEFAULT_MDPA["init"], help="M-DPA initial weights")
+    parser.add_argument("--init", default=DEFAULT_MDPA.init, help="M-DPA initial weights")
     parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
     parser.add_argument("--timeline", type=parse_timeline_arg, metavar="CLASS,CLASS,CLASS[,...]",
                         help="add an M-DPA row through 3 to K classes, e.g. everyday,martial,climb (waypoints evenly "
@@ -378,18 +332,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--share-matched", action="store_true",
                         help="also give every row's FIDs against GT windows with the class mix of its own windows")
     return parser
-
-
-def parse_timeline_arg(text: str) -> tuple[tuple[str, ...], tuple[int, ...] | None]:
-    """``--timeline`` (`dpa_edge.timelines.split_timeline`): names and segments (None for ``a,b,c``).
-
-    ``"a,b,c"`` -> names and None; ``"a:0,b:2,c:4"`` -> names and segments; an argparse error (exit code 2) if it
-    is malformed.
-    """
-    try:
-        return split_timeline(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _check_timeline_arg(parser: argparse.ArgumentParser, args: argparse.Namespace,
@@ -408,8 +350,8 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
     radius = args.trust_region
     if radius is not None and not math.isfinite(radius):
         raise ValueError(f"--trust-region must be a finite number (<= 0: none), got {radius}")
-    mdpa = {"lam": args.lam, "energy_weighting": args.energy_weighting, "init": args.init,
-            "trust_region": radius if radius is not None and radius > 0 else None}
+    mdpa = MDPAOptions(lam=args.lam, energy_weighting=args.energy_weighting, init=args.init,
+                       trust_region=radius if radius is not None and radius > 0 else None)
     return CompareConfig(num_clips=args.num_clips, seed=args.seed, num_segments=args.segments, source=args.source,
                          targets=tuple(args.target) if args.target else None, guidance_scale=args.guidance_scale,
                          mdpa=mdpa, num_inference_steps=args.steps, frame_time=args.frame_time,
@@ -421,35 +363,192 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          share_matched=args.share_matched, stitching=args.stitching)
 
 
-def _shipped_fits(directory: Path, window: int, classes: Sequence[str]) -> bool:
-    """Whether the shipped classifier in `directory` reads `window`-frame windows and knows every class of `classes`."""
-    config = json.loads((directory / "config.json").read_text(encoding="utf-8"))
-    return config.get("window") == window and set(classes) <= set(config.get("classes", ()))
+@dataclass(frozen=True)
+class Instrument:
+    """One transition instrument of the command line: the classifier, where it came from, its held-out accuracy."""
+
+    classifier: MotionClassifier
+    folder: Path | None
+    held_out: dict | None = None  # known already when trained or cached here (`cached_classifier`)
+    reused: bool | None = None  # whether a model's own classifier came from its cache (None: not one of those)
 
 
-def classifier_folders(args: argparse.Namespace, window: int,
-                       classes: Sequence[str]) -> tuple[Path | None, Path | None, bool]:
-    """The folders of the transition instruments: ``(classifier, fine classifier, whether the fine one is used)``.
+@dataclass(frozen=True)
+class CompareInputs:
+    """What `main` checked and loaded before the expensive work: the model, its own data, the instruments."""
 
-    Without ``--classifier`` / ``--fine-classifier`` they are the shipped ones (`DEFAULT_CLASSIFIER_DIR`,
-    `DEFAULT_FINE_CLASSIFIER_DIR`) when those fit the model (its window, ``--fine-frames``, its classes), else None
-    (`load_classifier` trains one on the training split without saving it); ``--fine-classifier none``: no fine one.
+    loaded: PretrainedModel
+    split: SplitWindows
+    classifier: Instrument
+    fine: Instrument | None
+
+
+def check_compare_classes(split: SplitWindows, cover: Sequence[str], model_dir: str | Path,
+                          share_matched: bool = False) -> None:
+    """Refuse data whose held-out split cannot give the comparison's ground truth, before any generation.
+
+    Every compared class (`cover`: the source and the targets) needs two held-out windows (the two disjoint GT
+    draws); with `share_matched`, every class of the model needs one (the matched draws may take any class).
+
+    Raises:
+        ValueError: naming each such class, its sequences and windows in both splits and what to do.
     """
-    folder = args.classifier
-    if folder is None and _shipped_fits(DEFAULT_CLASSIFIER_DIR, window, classes):
-        folder = DEFAULT_CLASSIFIER_DIR
-    if args.fine_classifier is not None and args.fine_classifier.lower() == NO_FINE:
-        return folder, None, False
-    fine = None if args.fine_classifier is None else Path(args.fine_classifier)
-    if fine is None and _shipped_fits(DEFAULT_FINE_CLASSIFIER_DIR, args.fine_frames, classes):
-        fine = DEFAULT_FINE_CLASSIFIER_DIR
-    return folder, fine, True
+    counts = split.summary.counts
+    needs = {name: 2 for name in cover}
+    if share_matched:
+        needs = {**dict.fromkeys(split.classes, 1), **needs}
+    problems = []
+    for name, need in needs.items():
+        test, train = counts["test"][name], counts["train"][name]
+        if test["windows"] < need:
+            problems.append(f"class {name!r} has {_count(test['windows'], 'held-out window')} (from "
+                            f"{_count(test['sequences'], 'held-out sequence')}; training has "
+                            f"{_count(train['sequences'], 'sequence')}, {_count(train['windows'], 'window')}) and "
+                            f"needs at least {need}")  # fmt: skip
+    if problems:
+        why = ("the ground truth is two disjoint draws of each compared class's held-out windows"
+               + (", and --share-matched draws from every class" if share_matched else ""))
+        raise ValueError(f"the data of the model in {model_dir} cannot score this comparison: {'; '.join(problems)} "
+                         f"({why}). Leave such a class out (--source, --target), or give it more or longer sequences "
+                         "(the split holds out a fifth of each class's sequences, at least one of two) and retrain "
+                         "the model on that data")  # fmt: skip
+
+
+def _count(number: int, noun: str) -> str:
+    """``1 window``, ``3 windows``."""
+    return f"{number} {noun}{'' if number == 1 else 's'}"
+
+
+def _check_instrument(classifier: MotionClassifier, needed: Sequence[str], data_classes: Sequence[str],
+                      option: str, folder: Path | None, share_matched: bool) -> None:
+    """Refuse a loaded classifier that does not know the compared classes (or, for --share-matched, the data's)."""
+    unknown = [name for name in needed if name not in classifier.classes]
+    if unknown:
+        raise ValueError(f"{option}: the classifier in {folder} does not know the class(es) {unknown} (it knows "
+                         f"{list(classifier.classes)}): pass one trained on the model's classes, or leave {option} "
+                         "out to train one on the model's training split")  # fmt: skip
+    foreign = [name for name in classifier.classes if name not in data_classes]
+    if share_matched and foreign:
+        raise ValueError(f"{option}: --share-matched draws data of every class the classifier in {folder} reads, "
+                         f"and the model's data has no {foreign}: pass a classifier of the model's classes")
+
+
+def prepare(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel,
+            say: Callable[[str], None]) -> CompareInputs:
+    """Everything `compare` needs, every check done before the expensive work (the classifiers' training).
+
+    The ground truth is the held-out split of the model's own data (`dpa_edge.data.load_model_windows`: the data
+    its ``training.json`` records, or ``--aist-dir`` / ``--amass-dir`` / ``--humanml3d-index``). The transition
+    instruments: ``--classifier`` / ``--fine-classifier`` folders, else the shipped ones when they fit the model,
+    else classifiers trained on the model's training split and cached in the model folder
+    (`dpa_edge.classifier.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
+    model's folder is never written).
+
+    Raises:
+        ValueError, OSError: what is wrong (an unknown class, too few held-out windows, the data), named.
+    """
+    model, classes, directory = loaded.model, loaded.classes, Path(loaded.directory)
+    length = model.config.seq_len
+    try:
+        pairs = transition_pairs(classes, config.source, config.targets)
+    except ValueError as error:
+        raise ValueError(f"--source / --target: {error} (the model in {directory})") from None
+    cover = list(dict.fromkeys([pairs[0][0]] + [t for _, t in pairs]))
+    needed = list(dict.fromkeys(cover + list(config.timeline or ())))
+    use_fine = args.fine_classifier is None or str(args.fine_classifier).lower() != NO_FINE
+    if use_fine and not 1 <= args.fine_frames <= length:
+        raise ValueError(f"--fine-frames must be 1 .. the model's segment length {length}, got {args.fine_frames}")
+    split = load_model_windows(directory, args.aist_dir, args.amass_dir, args.humanml3d_index, progress=say)
+    if split.summary.window != length:
+        raise ValueError(f"the model in {directory} has {length}-frame segments but its data record cuts "
+                         f"{split.summary.window}-frame windows: its training.json does not belong to it")
+    say(split.summary.table())
+    for warning in split.summary.warnings():
+        say(f"warning: {warning}")
+    check_compare_classes(split, cover, directory, config.share_matched)
+    shipped_model = directory.resolve() == DEFAULT_MODEL_DIR.resolve()
+    folder, fine_folder, use_fine = classifier_folders(args.classifier, args.fine_classifier, args.fine_frames,
+                                                       length, classes, None if shipped_model else directory)
+    state = process_state()
+    data = None if split.spec is None else split.spec.to_dict()
+    wanted = [("--classifier", folder, None, args.classifier is not None)]
+    if use_fine:
+        wanted.append(("--fine-classifier", fine_folder, args.fine_frames, args.fine_classifier is not None))
+    instruments: dict[str, Instrument] = {}
+    for option, path, frames, given in wanted:  # the saved ones first: checked before any training
+        shipped = path in (DEFAULT_CLASSIFIER_DIR, DEFAULT_FINE_CLASSIFIER_DIR)
+        if path is not None and (shipped or given) and (path / "config.json").is_file():
+            try:
+                classifier = load_classifier(path, frames=frames)
+            except ValueError as error:
+                raise ValueError(f"{option}: {error}") from None
+            _check_instrument(classifier, needed, classes, option, path, config.share_matched)
+            instruments[option] = Instrument(classifier, path)
+    untrained = [n for n in needed if split.summary.counts["train"][n]["windows"] == 0]
+    if untrained and len(instruments) < len(wanted):
+        raise ValueError(f"class(es) {untrained} have no training window in the model's data (the table above): the "
+                         "transition classifier trained on that split cannot learn them; give the data the model was "
+                         "trained on, a --classifier that knows them, or leave them out (--source, --target)")
+    with state.main_process_first():  # several processes: the others reuse what the main one cached
+        for option, path, frames, _ in wanted:  # the model's own: cached in its folder (or trained, not saved)
+            if option not in instruments:
+                classifier, record = cached_classifier(path, split.train, split.test, data=data, frames=frames,
+                                                       save=state.is_main_process, report=say)  # fmt: skip
+                instruments[option] = Instrument(classifier, path, record["held_out"], record["reused"])
+    return CompareInputs(loaded, split, instruments["--classifier"], instruments.get("--fine-classifier"))
+
+
+def model_instrument(loaded: PretrainedModel, aist_dir: str | None = None, amass_dir: str | None = None,
+                     humanml3d_index: str | None = None, *, frames: int | None = None,
+                     report: Callable[[str], None] | None = None) -> Instrument:
+    """The transition classifier `main` uses for a model, for other commands (``dpa-motion calibrate``) to share.
+
+    The shipped one when it knows the model's classes and window, else the one cached in the model folder
+    (``classifier``, ``classifier_<frames>f``), trained there now on the model's own training split if it is
+    missing or was trained on other data (`cached_classifier`; the folders replace the recorded ones as in
+    `dpa_edge.data.load_model_windows`).
+
+    Args:
+        loaded: the model (`dpa_edge.cli.load_motion_model`).
+        aist_dir: AIST++'s motions folder, if it moved (default: the model's record).
+        amass_dir: the AMASS folder, likewise.
+        humanml3d_index: HumanML3D's index.csv, likewise.
+        frames: the fine instrument's window; None: the full-window classifier (the model's segment length).
+        report: called with a line on what was loaded or trained and its held-out accuracy.
+    """
+    directory, length = Path(loaded.directory), loaded.model.config.seq_len
+    if frames is not None and not 1 <= frames <= length:
+        raise ValueError(f"`frames` must be 1 .. the model's segment length {length}, got {frames}")
+    shipped_model = directory.resolve() == DEFAULT_MODEL_DIR.resolve()
+    folders = classifier_folders(None, None, DEFAULT_FINE_FRAMES if frames is None else frames, length,
+                                 loaded.classes, None if shipped_model else directory)  # fmt: skip
+    folder = folders[0] if frames is None else folders[1]
+    if folder in (DEFAULT_CLASSIFIER_DIR, DEFAULT_FINE_CLASSIFIER_DIR):
+        return Instrument(load_classifier(folder, frames=frames), folder)
+    split = load_model_windows(directory, aist_dir, amass_dir, humanml3d_index, progress=report)
+    data = None if split.spec is None else split.spec.to_dict()
+    state = process_state()
+    with state.main_process_first():
+        classifier, record = cached_classifier(folder, split.train, split.test, data=data, frames=frames,
+                                               save=state.is_main_process, report=report)  # fmt: skip
+    return Instrument(classifier, folder, record["held_out"], record["reused"])
+
+
+def _instrument_config(name: str, instrument: Instrument | None, test: WindowSet) -> dict:
+    """The JSON's record of one instrument: its folder, whether it was cached, its held-out accuracy."""
+    if instrument is None:
+        return {}
+    classifier = instrument.classifier
+    held_out = instrument.held_out
+    if held_out is None:
+        windows = test if name == "classifier" else cut_windows(test, classifier.config.window)
+        held_out = held_out_accuracy(classifier, windows)
+    return {f"{name}_held_out": held_out, f"{name}_dir": None if instrument.folder is None else str(instrument.folder),
+            f"{name}_reused": instrument.reused}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the comparison on the shipped default model (or ``--model``) and the embedded data."""
-    from dpa_edge.data import embedded_windows
-
+    """Run the comparison on the shipped default model (or ``--model``) and its own held-out data (`prepare`)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     _check_timeline_arg(parser, args)
@@ -459,29 +558,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(error))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    model, normalizer, classes = load_model(args.model)
-    _check_timeline_arg(parser, args, classes)
-    gt_windows = embedded_windows("test", window=model.config.seq_len)
-    folder, fine_folder, use_fine = classifier_folders(args, model.config.seq_len, classes)
-    folders = [folder] + ([fine_folder] if use_fine else [])
-    train_windows = None
-    if any(path is None or not (path / "config.json").is_file() for path in folders):
-        train_windows = embedded_windows("train", window=model.config.seq_len)
-    classifier = load_classifier(folder, train_windows)
-    fine = None
-    if use_fine:
-        try:
-            fine = load_classifier(fine_folder, train_windows, frames=args.fine_frames)
-        except ValueError as error:
-            parser.error(f"--fine-classifier: {error}")
-    results = compare(model, normalizer, classes, gt_windows, classifier, config, fine)
-    if not process_state().is_main_process:
+    from dpa_edge.cli import load_motion_model  # here: dpa_edge.cli runs this module's main
+
+    is_main = process_state().is_main_process
+    say = print if is_main and not args.quiet else (lambda *_: None)
+    try:
+        loaded = load_motion_model(args.model)  # None: the shipped default
+        _check_timeline_arg(parser, args, loaded.classes)
+        inputs = prepare(args, config, loaded, say)
+    except (ValueError, OSError) as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    gt_windows = inputs.split.test
+    results = compare(loaded.model, loaded.normalizer, loaded.classes, gt_windows, inputs.classifier.classifier,
+                      config, None if inputs.fine is None else inputs.fine.classifier)
+    if not is_main:
         return 0
-    results["config"]["classifier_held_out"] = accuracy(classifier, gt_windows)
-    if fine is not None:
-        results["config"]["fine_classifier_held_out"] = accuracy(fine, cut_windows(gt_windows, args.fine_frames))
+    results["config"].update({
+        "model_dir": str(loaded.directory), "data": None if inputs.split.spec is None else inputs.split.spec.to_dict(),
+        "gt_data": "the held-out split of the model's own data (config.data)",
+        "held_out_windows": inputs.split.summary.windows("test"),
+        "train_windows": inputs.split.summary.windows("train"),
+        **_instrument_config("classifier", inputs.classifier, gt_windows),
+        **_instrument_config("fine_classifier", inputs.fine, gt_windows),
+    })
     print(format_table(results))
-    say = (lambda *_: None) if args.quiet else print
     if args.json is not None:
         say(f"wrote {write_json(results, args.json)}")
     if args.plots is not None:

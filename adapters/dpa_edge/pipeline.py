@@ -55,13 +55,14 @@ from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
 from dpa_edge.model import DanceDecoder
 from dpa_edge.pretrained import PretrainedModel
 from dpa_edge.readers import read_text, reading
-from dpa_edge.representation import MinMaxNormalizer, num_joints_from_features, sampler_root_channels
+from dpa_edge.representation import MinMaxNormalizer, num_joints_from_features
 from dpa_edge.sampling import DEFAULT_STITCHING, edge_sampling_preset, null_condition
 from dpa_edge.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
 from dpa_guidance import SamplingPreset
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
 from dpa_guidance.presets import edge_scheduler
+from dpa_guidance.sampling import default_commit
 
 __all__ = ["OUTPUT_TYPES", "MotionTransitionOutput", "MotionTransitionPipeline"]
 
@@ -236,7 +237,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
         stitching: str | None = None,
         trust_region: float | None = None,
         window_segments: int | None = None,
-        commit_segments: int = 1,
+        commit_segments: int | None = None,
     ) -> MotionTransitionOutput | tuple:
         """Sample one transition (what ``dpa-motion transition`` does, with the same options).
 
@@ -268,7 +269,8 @@ class MotionTransitionPipeline(DiffusionPipeline):
             trust_region: M-DPA's radius around the ramp for ``"mdpa"``; None keeps the evaluation's (0.2).
             window_segments: stream the sequence window by window (`LongRangeSampler.stream`) with windows of this
                 many segments (>= 2); None samples all K segments together.
-            commit_segments: segments committed per window when streaming, 1 .. window_segments - 1.
+            commit_segments: segments committed per window when streaming, 1 .. window_segments - 1; None:
+                window_segments - 1 (`dpa_guidance.sampling.default_commit`).
 
         Progress bars follow ``set_progress_bar_config(disable=True)``.
 
@@ -291,7 +293,8 @@ class MotionTransitionPipeline(DiffusionPipeline):
                     guidance: str | TransitionGuidance | None, num_inference_steps: int, generator: torch.Generator,
                     timeline: Sequence[tuple[ClassRef, int]] | None, continue_from: Clip | str | Path | None,
                     guidance_scale: float | str | None, lam: float | None, stitching: str | None,
-                    trust_region: float | None, window_segments: int | None, commit_segments: int) -> Transition:
+                    trust_region: float | None, window_segments: int | None, commit_segments: int | None
+                    ) -> Transition:
         """Sample one transition and return its `Transition` record (the body of `__call__`)."""
         source, target = self._class_name(source), self._class_name(target)
         if timeline is not None:
@@ -299,6 +302,8 @@ class MotionTransitionPipeline(DiffusionPipeline):
         num_segments = resolve_segments(source, target, timeline, num_segments)
         _check_counts(num_segments, num_inference_steps)
         _check_stream(window_segments, commit_segments, continue_from is not None)
+        if window_segments is not None and commit_segments is None:
+            commit_segments = default_commit(window_segments)
         motion_model = self.motion_model
         if timeline is None:
             conditions = {"source": torch.tensor(class_id(motion_model, source)),
@@ -345,7 +350,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
     def _sampling_preset(self) -> SamplingPreset:
         """EDGE's sampling preset for the model (a new one per call), stepped by the pipeline's scheduler."""
-        preset = edge_sampling_preset(self.model, root_channels=sampler_root_channels(self.normalizer))
+        preset = edge_sampling_preset(self.model, normalizer=self.normalizer)
         preset.sampler.prediction_type = resolve_prediction_type(self.scheduler, preset.sampler.prediction_type)
         preset.sampler.scheduler = self.scheduler
         return preset

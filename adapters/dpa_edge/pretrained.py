@@ -58,11 +58,11 @@ DefaultModel = PretrainedModel
 """The type `load_default` returns (the same as `load_pretrained`'s)."""
 
 
-def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -> PretrainedModel:
+def load_pretrained(directory: str | Path | None, device: str | torch.device = "cpu") -> PretrainedModel:
     """Load a model directory exported by ``dpa_edge.train`` (layout in the module docstring).
 
     Args:
-        directory: the model directory.
+        directory: the model directory; None: the shipped default (`load_default`).
         device: where to put the model.
 
     Returns:
@@ -73,6 +73,8 @@ def load_pretrained(directory: str | Path, device: str | torch.device = "cpu") -
         MotionFileError: naming the corrupt file (empty, truncated, not JSON / safetensors, NaN weights, the
             wrong content) and saying the directory is corrupt or incomplete.
     """
+    if directory is None:
+        return load_default(device)
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"model directory {str(directory)!r} does not exist")

@@ -8,6 +8,7 @@ per frame, and always 1 on the last frame, as EDGE labels its training data.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,7 @@ __all__ = [
     "num_joints_from_features",
     "root_positions_to_velocity",
     "root_velocity_to_positions",
+    "rotation_projection",
     "sampler_root_channels",
     "split_features",
 ]
@@ -165,6 +167,32 @@ def _check_frames(features: torch.Tensor) -> None:
             f"root velocities need (..., frames >= 2, features) with the root at channels "
             f"{HORIZONTAL_ROOT_CHANNELS}, got {tuple(features.shape)}"
         )
+
+
+def rotation_projection(normalizer: MinMaxNormalizer) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The sampler's ``denoised_fn`` for features in the model's space: 6D rotations made proper rotations.
+
+    A network's 6D output is two arbitrary 3-vectors; decoding goes through Gram-Schmidt
+    (`rotation_6d_to_matrix`), which is ill-conditioned where the rows are short or nearly parallel: there a
+    small change of the estimate turns a joint by a large angle in one frame (a spike of jerk). Projecting the
+    x0 estimate at every step onto 6D vectors of proper rotations (unit, orthogonal rows: the training data's)
+    keeps the state on that set, as EDGE's clamp of x0 to the normaliser's range keeps it in range. Per frame
+    (the stitched overlaps stay identical); the contacts and the root are left as they are.
+    """
+    start = NUM_CONTACTS + len(ROOT_CHANNELS)
+    lo, hi = normalizer.feature_range
+
+    def project(x: torch.Tensor) -> torch.Tensor:
+        scale = normalizer.scale[start:].to(x)
+        offset = normalizer.offset[start:].to(x)
+        rotations = (x[..., start:].clamp(lo, hi) - offset) / scale  # unnormalised, as `unnormalize` does
+        rotations = matrix_to_rotation_6d(rotation_6d_to_matrix(rotations.unflatten(-1, (-1, 6)))).flatten(-2)
+        rotations = rotations * scale + offset
+        if normalizer.clip:
+            rotations = rotations.clamp(lo, hi)
+        return torch.cat((x[..., :start], rotations), dim=-1)
+
+    return project
 
 
 def sampler_root_channels(normalizer: MinMaxNormalizer) -> tuple[int, ...]:

@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 import torch
 
 from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import ROOT_CHANNELS
+from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 
 DEFAULT_STITCHING = "crossfade"
@@ -97,6 +97,7 @@ def edge_sampling_preset(
     max_batch_size: int | None = None,
     root_channels: Sequence[int] = ROOT_CHANNELS,
     stitching: str = DEFAULT_STITCHING,
+    normalizer: MinMaxNormalizer | None = None,
 ) -> SamplingPreset:
     """The core's EDGE preset (50 DDIM steps, eta 1, overlap L/2, ``"edge_ramp"``) driving `model`.
 
@@ -104,16 +105,25 @@ def edge_sampling_preset(
         model: the denoiser, in eval mode.
         segment_length: frames per segment (default the model's `seq_len`).
         max_batch_size: split each model call into chunks of this many segments.
-        root_channels: root position channels for the overlap cost's alignment; give
-            `dpa_edge.representation.sampler_root_channels(normalizer)` (none for a root-velocity model).
+        root_channels: root position channels for the overlap cost's alignment; ignored when `normalizer` is
+            given (then `dpa_edge.representation.sampler_root_channels(normalizer)`: none for a root-velocity
+            model).
         stitching: the preset's advice for the guidance's stitching (`DEFAULT_STITCHING`; ``"copy"``: EDGE's).
+        normalizer: the model's normaliser; with it the sampler projects every x0 estimate's 6D rotations onto
+            proper rotations (`dpa_edge.representation.rotation_projection`), as `dpa-motion` does. None: EDGE's
+            sampler as it is.
     """
     length = model.config.seq_len if segment_length is None else segment_length
     if not 1 <= length <= model.config.seq_len:
         raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
     model_fn = make_model_fn(model)
-    return edge_preset(model_fn, segment_length=length, root_channels=tuple(root_channels),
-                       max_batch_size=max_batch_size, stitching=stitching)
+    if normalizer is not None:
+        root_channels = sampler_root_channels(normalizer)
+    preset = edge_preset(model_fn, segment_length=length, root_channels=tuple(root_channels),
+                         max_batch_size=max_batch_size, stitching=stitching)
+    if normalizer is not None:
+        preset.sampler.denoised_fn = rotation_projection(normalizer)
+    return preset
 
 
 @torch.no_grad()

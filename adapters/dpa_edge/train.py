@@ -3,17 +3,29 @@
 x0 prediction under the cosine schedule over 1000 steps (diffusers' ``squaredcos_cap_v2``, EDGE's
 ``cosine_beta_schedule``), EDGE's four-term objective (`dpa_edge.losses`), condition dropout 0.25 through a
 random keep mask (EDGE's learned null), Adan (``adan-pytorch``; torch's AdamW as the tested fallback), an
-EMA of the weights, gradient clipping, on `accelerate` (one CPU, one GPU or several with
-``accelerate launch -m dpa_edge.train``; mixed precision only where a GPU is present).
+EMA of the weights, gradient clipping, on `accelerate`: one CPU, one GPU, or several processes, each a share of
+the global batch: ``accelerate launch --num_processes N -m dpa_edge.train ...`` on N GPUs, ``torchrun
+--nproc_per_node N -m dpa_edge.train ...`` on a CPU-only machine (gloo).
+Mixed precision (``--mixed-precision``): bf16 autocast on a CPU or a GPU, fp16 (with accelerate's loss scaling) on
+a GPU; the weights, the EMA and the optimizer state stay float32.
+
+Data: the embedded set, or your own AIST++ / AMASS / HumanML3D copies (`dpa_edge.data.sources`). Before the first
+step the run prints a table of sequences and windows per class and split, refuses a class without a training
+window and warns of classes without held-out windows and of sequences shorter than a window; the table is saved
+as ``data_summary.txt`` / ``.json``. A non-finite loss stops the run (`NonFiniteLossError`, naming the step and the
+batch's clips) before the optimizer step, so the last checkpoint stays good.
 
 Determinism: the data order of epoch ``e`` is a permutation drawn from a generator seeded by
 ``(seed, e)``; the timesteps, noise, keep mask and dropout of step ``s`` come from generators seeded by
 ``(seed, s, process)``. The randomness of a step is therefore a function of its index, so a resumed run
 (model, EMA and optimizer state restored from the checkpoint) repeats an uninterrupted one exactly on the CPU.
 
-Layout of an output directory: ``training_state.pt`` (the resumable checkpoint, written atomically),
-``model/`` (the EMA weights as safetensors + config.json, the normaliser, ``classes.json``,
-``training.json``), ``train_log.json`` and ``loss_curve.png``.
+Layout of an output directory: ``training_state.pt`` (the resumable checkpoint, written atomically: step, config,
+classes, normaliser, loss history, the model's and the EMA's weights and the optimizer state, all float32: with
+Adan's four tensors per parameter (m, v, n, the previous gradient) 24 bytes per parameter, 1.13 GB for the paper
+model's 47.0 M parameters: model 188 MB, EMA 188 MB, Adan 752 MB), ``model/`` (the EMA weights as safetensors +
+config.json, the normaliser, ``classes.json``, ``training.json`` with the data's `DataSpec` under ``"data"``;
+188 MB for the paper model), ``data_summary.txt`` / ``.json``, ``train_log.json`` and ``loss_curve.png``.
 """
 
 from __future__ import annotations
@@ -40,15 +52,14 @@ from tqdm.auto import tqdm
 
 from dpa_edge.checkpoint import load_model_with_normalizer, save_model_with_normalizer
 from dpa_edge.checks import check_choice
-from dpa_edge.data import (
-    WindowSet,
-    dataset_windows,
-    embedded_windows,
-    feature_windows,
-    load_aist,
-    load_amass,
-    mirror_windows,
-    rotate_heading,
+from dpa_edge.data import WindowSet, feature_windows, mirror_windows, rotate_heading
+from dpa_edge.data.sources import (
+    DataSpec,
+    DataSummary,
+    SplitWindows,
+    check_trainable,
+    load_split_windows,
+    summarize_windows,
 )
 from dpa_edge.losses import EdgeLosses, edge_loss
 from dpa_edge.model import DanceDecoder
@@ -58,6 +69,7 @@ __all__ = [
     "CHECKPOINT_FILE",
     "DATASETS",
     "MODEL_SUBDIR",
+    "NonFiniteLossError",
     "OPTIMIZERS",
     "PRESETS",
     "TrainConfig",
@@ -65,8 +77,10 @@ __all__ = [
     "TrainResult",
     "add_train_arguments",
     "build_parser",
+    "data_spec",
     "ema_decay_at",
     "load_checkpoint",
+    "load_training_data",
     "main",
     "prepare_data",
     "preset",
@@ -84,6 +98,7 @@ LOG_FILE = "train_log.json"
 CURVE_FILE = "loss_curve.png"
 CLASSES_FILE = "classes.json"
 TRAINING_FILE = "training.json"
+SUMMARY_FILE = "data_summary"  # .txt and .json
 LOSS_TERMS = ("total", "simple", "velocity", "fk", "foot")
 _CHECKPOINT_FORMAT = 1
 # Fields that may change when a run is resumed: how long it runs and how often it reports.
@@ -102,9 +117,11 @@ class TrainConfig:
 
     Attributes:
         num_layers, latent_dim, num_heads, ff_size, dropout: the `DanceDecoder` sizes.
-        dataset: one of `DATASETS`: the embedded set, or AIST++ genres + one AMASS class (paths at run time).
+        dataset: one of `DATASETS`: the embedded set, or AIST++ genres + one AMASS class (folders at run time:
+            `train`'s `aist_dir`, `amass_dir`, `humanml3d_index`; any subset of the genres).
         window, stride: frames per training window and between window starts (30 fps).
-        num_classes: style classes; ``None`` takes them from the data, a number must match it.
+        num_classes: style classes; ``None`` takes them from the data (the paper preset: whichever genres the
+            AIST++ folder holds, plus AMASS's ``everyday``), a number must match it.
         mirror: add the left/right mirror image of every training window.
         heading_copies: add this many copies of every window turned by a random heading (seeded).
         batch_size: windows per optimizer step, over all processes.
@@ -129,7 +146,8 @@ class TrainConfig:
         max_steps: optimizer steps of the run.
         checkpoint_every: steps between checkpoints (the last step always gets one).
         log_every: steps averaged into one entry of the loss history.
-        mixed_precision: one of `MIXED_PRECISION`; ``"auto"`` is bf16 (or fp16) on a GPU and off on a CPU.
+        mixed_precision: one of `MIXED_PRECISION`: ``"no"``; ``"bf16"`` (autocast on a CPU or a GPU);
+            ``"fp16"`` (a GPU only, with loss scaling); ``"auto"``: bf16 (or fp16) on a GPU, off on a CPU.
         seed: seeds the weights, the augmentation, the data order and every step's randomness.
     """
 
@@ -238,10 +256,11 @@ class TrainConfig:
 
 
 PRESETS: dict[str, TrainConfig] = {
-    # The paper's sizes (Sec. 4) with EDGE's optimizer settings (the paper's learning rate was lost).
+    # The paper's sizes (Sec. 4) with EDGE's optimizer settings (the paper's learning rate was lost). Its classes
+    # come from the data: the paper's 10 AIST++ genres + AMASS make 11, any subset of the genres works.
     "paper": TrainConfig(
         num_layers=8, latent_dim=512, num_heads=8, ff_size=1024, dropout=0.1, dataset="aist_amass",
-        window=150, stride=15, num_classes=11, mirror=False, batch_size=512, learning_rate=4e-4,
+        window=150, stride=15, num_classes=None, mirror=False, batch_size=512, learning_rate=4e-4,
         weight_decay=0.02, ema_decay=0.9999, ema_warmup=False, epochs=2000, max_steps=None,
         checkpoint_every=1000, log_every=50, class_balance=False, root_velocity=False, precondition=False,
     ),
@@ -265,13 +284,14 @@ def steps_per_epoch(num_windows: int, batch_size: int) -> int:
 
 @dataclass(frozen=True)
 class TrainData:
-    """Normalised training features with their labels, the normaliser and the class names."""
+    """Normalised training features with their labels, the normaliser, the class names and each row's clip."""
 
     features: torch.Tensor
     labels: torch.Tensor
     normalizer: MinMaxNormalizer
     classes: tuple[str, ...]
     counts: dict[str, int] = field(default_factory=dict)
+    clip_names: tuple[str, ...] = ()
 
     @property
     def sigma_data(self) -> float:
@@ -279,15 +299,27 @@ class TrainData:
         return float(self.features.std())
 
 
-def load_windows(config: TrainConfig, aist_dir: str | None = None, amass_dir: str | None = None,
-                 split: str = "train") -> WindowSet:
-    """The windows of `config.dataset` for one split (``aist_amass`` needs both folders)."""
-    if config.dataset == "embedded":
-        return embedded_windows(split, window=config.window, stride=config.stride)
-    if aist_dir is None or amass_dir is None:
-        raise ValueError("`dataset` 'aist_amass' needs `aist_dir` and `amass_dir` (--aist-dir, --amass-dir)")
-    clips = load_aist(aist_dir) + load_amass(amass_dir)
-    return dataset_windows(clips, split, window=config.window, stride=config.stride, seed=config.seed)
+def data_spec(config: TrainConfig, aist_dir: str | None = None, amass_dir: str | None = None,
+              humanml3d_index: str | None = None, classes: Sequence[str] | None = None) -> DataSpec:
+    """The `DataSpec` of a run: the config's data set, window, stride and seed, with the folders of your data."""
+    return DataSpec(dataset=config.dataset, aist_dir=aist_dir, amass_dir=amass_dir, humanml3d_index=humanml3d_index,
+                    window=config.window, stride=config.stride, seed=config.seed,
+                    classes=None if classes is None else tuple(classes))  # fmt: skip
+
+
+def load_training_data(spec: DataSpec, report: Callable[[str], None] | None = print) -> SplitWindows:
+    """Both splits of `spec`, their summary printed through `report`; refused if a class has no training window.
+
+    The summary (`DataSummary.table`) is reported before the refusal, so the table shows which class is empty;
+    then each warning (`DataSummary.warnings`) as a ``warning:`` line.
+    """
+    say = report or (lambda line: None)
+    split = load_split_windows(spec, progress=say)
+    say(split.summary.table())
+    check_trainable(split.summary)
+    for warning in split.summary.warnings():
+        say(f"warning: {warning}")
+    return split
 
 
 def augment(windows: WindowSet, config: TrainConfig) -> WindowSet:
@@ -313,6 +345,15 @@ def prepare_data(windows: WindowSet, config: TrainConfig, normalizer: MinMaxNorm
     if config.num_classes is not None and config.num_classes != len(windows.classes):
         raise ValueError(f"`num_classes` is {config.num_classes} but the data has {len(windows.classes)} classes "
                          f"{list(windows.classes)}")
+    if len(windows) == 0:
+        raise ValueError(f"no training windows of {config.window} frames: every sequence is shorter than a window "
+                         "(or there is none)")  # fmt: skip
+    bad = ~(torch.isfinite(windows.local_rotations).flatten(1).all(1) & torch.isfinite(windows.root_positions)
+            .flatten(1).all(1))  # fmt: skip
+    if bad.any():
+        names = sorted({windows.clip_names[i] for i in bad.nonzero().flatten().tolist()} if windows.clip_names else [])
+        raise ValueError(f"{int(bad.sum())} training windows hold NaN or infinite values (clips {names[:8]}"
+                         f"{' ...' if len(names) > 8 else ''})")  # fmt: skip
     augmented = augment(windows, config)
     features = feature_windows(augmented).float()
     if normalizer is None:
@@ -321,7 +362,7 @@ def prepare_data(windows: WindowSet, config: TrainConfig, normalizer: MinMaxNorm
         raise ValueError(f"the normaliser's `root_velocity` is {normalizer.root_velocity} but the config's is "
                          f"{config.root_velocity}")
     return TrainData(normalizer.normalize(features), augmented.labels.long(), normalizer, tuple(windows.classes),
-                     windows.counts())
+                     windows.counts(), tuple(augmented.clip_names))
 
 
 def _stream_seed(seed: int, stream: int, index: int, process: int = 0) -> int:
@@ -511,17 +552,64 @@ class _Run:
     step: int = 0
     elapsed_s: float = 0.0
     history: list[dict[str, float]] = field(default_factory=list)
+    saved_step: int | None = None
+    data_record: dict[str, Any] | None = None
 
 
 def _resolve_mixed_precision(setting: str) -> str:
-    """`mixed_precision` for accelerate: off on a CPU, bf16 (else fp16) for ``"auto"`` on a GPU."""
+    """`mixed_precision` for accelerate: ``"auto"`` is off on a CPU and bf16 (else fp16) on a GPU.
+
+    bf16 runs on a CPU too (torch's CPU autocast); fp16 needs a GPU.
+    """
+    check_choice("mixed_precision", setting, list(MIXED_PRECISION))
     if not torch.cuda.is_available():
-        if setting in ("fp16", "bf16"):
-            raise ValueError(f"`mixed_precision` {setting!r} needs a GPU; on a CPU use 'no' or 'auto'")
-        return "no"
+        if setting == "fp16":
+            raise ValueError("`mixed_precision` 'fp16' needs a GPU (fp16 autocast and loss scaling are CUDA's); "
+                             "on a CPU use 'bf16' or 'no'")  # fmt: skip
+        return "no" if setting == "auto" else setting
     if setting == "auto":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
     return setting
+
+
+def _accelerator(mixed_precision: str) -> Any:
+    """An `accelerate.Accelerator` with this mixed precision.
+
+    accelerate keeps one process-wide state and refuses a second Accelerator with another precision; in a single
+    process (not under ``accelerate launch``) that state is reset first, so runs with different settings can
+    follow each other in one Python session. On a machine without CUDA the processes are CPU processes, so that
+    ``torchrun --nproc_per_node N -m dpa_edge.train`` shards a run over N CPU processes.
+    """
+    from accelerate import Accelerator
+    from accelerate.state import AcceleratorState, PartialState
+
+    shared = getattr(AcceleratorState, "_shared_state", {})
+    single = not PartialState._shared_state or PartialState().num_processes == 1
+    if shared and shared.get("_mixed_precision") != mixed_precision and single:
+        AcceleratorState._reset_state()
+    # cpu=True on a machine without CUDA: several CPU processes (torchrun) form a gloo group
+    return Accelerator(mixed_precision=mixed_precision, cpu=not torch.cuda.is_available())
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss of a training step was NaN or infinite: the run stops before that step changes any weight.
+
+    Attributes:
+        step: the optimizer step whose loss was not finite, counted from 1 (``step - 1`` steps were taken).
+        clips: the clips of that step's batch (of every process whose loss was not finite).
+        losses: each loss term's value.
+    """
+
+    def __init__(self, step: int, clips: Sequence[str], losses: dict[str, float], out: Path | None = None,
+                 checkpoint_step: int | None = None) -> None:
+        self.step, self.clips, self.losses = step, tuple(clips), dict(losses)
+        terms = ", ".join(f"{k} {v:.4g}" for k, v in losses.items())
+        listed = ", ".join(self.clips[:10]) + (f", ... {len(self.clips) - 10} more" if len(self.clips) > 10 else "")
+        kept = (f"; the checkpoint of step {checkpoint_step} in {out} is kept" if checkpoint_step is not None else
+                "; no checkpoint was written")  # fmt: skip
+        super().__init__(f"the loss is not finite at step {step} ({terms}) on a batch of the clips {listed}: training "
+                         f"stopped before this step changed the weights{kept}. Check those clips, or start again "
+                         "with a lower --learning-rate or --mixed-precision no")  # fmt: skip
 
 
 def load_init(directory: str | Path, config: TrainConfig) -> tuple[dict[str, torch.Tensor], MinMaxNormalizer,
@@ -554,9 +642,7 @@ def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str,
 
     `init_weights` (fine-tuning) start the model and its EMA from those weights, with a fresh optimizer.
     """
-    from accelerate import Accelerator
-
-    accelerator = Accelerator(mixed_precision=_resolve_mixed_precision(config.mixed_precision))
+    accelerator = _accelerator(_resolve_mixed_precision(config.mixed_precision))
     if config.batch_size % accelerator.num_processes:
         raise ValueError(f"`batch_size` {config.batch_size} must be divisible by the "
                          f"{accelerator.num_processes} processes")
@@ -574,6 +660,7 @@ def _build_run(config: TrainConfig, data: TrainData, out: Path, state: dict[str,
     if state is not None:
         optimizer.load_state_dict(state["optimizer"])  # after prepare: the state follows the parameters' device
         run.step, run.elapsed_s, run.history = state["step"], state["elapsed_s"], list(state["history"])
+        run.saved_step = run.step
     return run
 
 
@@ -582,7 +669,7 @@ def _checkpoint_state(run: _Run) -> dict[str, Any]:
     return {
         "format": _CHECKPOINT_FORMAT, "step": run.step, "elapsed_s": run.elapsed_s,
         "config": run.config.to_dict(), "classes": list(run.data.classes),
-        "normalizer": _normalizer_state(run.data.normalizer), "history": run.history,
+        "normalizer": _normalizer_state(run.data.normalizer), "history": run.history, "data": run.data_record,
         "model": model.state_dict(), "ema": run.ema.state_dict(), "optimizer": run.optimizer.state_dict(),
     }
 
@@ -598,6 +685,7 @@ def _one_step(run: _Run) -> EdgeLosses:
     generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_STEP, run.step, process))
     run.model.train()
     losses = training_step(run.model, x0, labels, run.scheduler, config, generator, accelerator.autocast)
+    _check_finite(run, losses, index)
     accelerator.backward(losses.total)
     if config.max_grad_norm > 0:
         accelerator.clip_grad_norm_(run.model.parameters(), config.max_grad_norm)
@@ -606,6 +694,27 @@ def _one_step(run: _Run) -> EdgeLosses:
     update_ema(run.ema, accelerator.unwrap_model(run.model), ema_decay_at(config, run.step))
     run.step += 1
     return losses
+
+
+def _check_finite(run: _Run, losses: EdgeLosses, index: torch.Tensor) -> None:
+    """Raise `NonFiniteLossError` when any process's loss of this step is not finite.
+
+    Every process raises, naming the clips of the processes whose loss was not finite.
+    """
+    accelerator = run.accelerator
+    finite = bool(torch.isfinite(losses.total.detach()).item())
+    names = [] if finite or not run.data.clip_names else sorted({run.data.clip_names[i] for i in index.tolist()})
+    values = {term: float(getattr(losses, term).detach().float()) for term in LOSS_TERMS}
+    if accelerator.num_processes > 1:
+        flags = torch.tensor([0.0 if finite else 1.0], device=accelerator.device)
+        if accelerator.reduce(flags, "sum").item() == 0:
+            return
+        from accelerate.utils import gather_object
+
+        names = sorted(set(gather_object(names)))
+    elif finite:
+        return
+    raise NonFiniteLossError(run.step + 1, names, values, run.out, run.saved_step)
 
 
 @contextmanager
@@ -656,6 +765,9 @@ def _loop(run: _Run, total_steps: int, deadline: float | None, quiet: bool) -> s
             if run.step < total_steps and (flag["stop"] or timed_out):
                 reason = "signal" if flag["stop"] else "time_limit"
                 break
+    if count:  # a run stopped between two log entries: its last steps get an entry of their own
+        run.history.append({"step": run.step, "elapsed_s": round(run.elapsed_s, 3),
+                            **{term: float(v) / count for term, v in zip(LOSS_TERMS, sums)}})
     return reason
 
 
@@ -663,6 +775,7 @@ def _save(run: _Run) -> None:
     run.accelerator.wait_for_everyone()
     if run.accelerator.is_main_process:
         save_checkpoint(run.out / CHECKPOINT_FILE, _checkpoint_state(run))
+    run.saved_step = run.step
 
 
 def final_losses(history: Sequence[dict[str, float]], last: int = 10) -> dict[str, float]:
@@ -673,13 +786,15 @@ def final_losses(history: Sequence[dict[str, float]], last: int = 10) -> dict[st
 
 def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = None, resume: bool = False,
           init_from: str | Path | None = None, max_minutes: float | None = None, quiet: bool = False,
-          aist_dir: str | None = None, amass_dir: str | None = None, command: str | None = None) -> TrainResult:
+          aist_dir: str | None = None, amass_dir: str | None = None, humanml3d_index: str | None = None,
+          classes: Sequence[str] | None = None, command: str | None = None,
+          report: Callable[[str], None] | None = print) -> TrainResult:
     """Train (or resume) a class-conditioned `DanceDecoder` and export its EMA weights to `out`/model.
 
     Args:
         config: the run's settings.
         out: the output directory (see the module docstring for its layout).
-        windows: training windows; default `config.dataset`'s training split.
+        windows: training windows; default `config.dataset`'s training split (`dpa_edge.data.sources`).
         resume: continue from `out`/training_state.pt (its model, EMA, optimizer and step).
         init_from: fine-tune an exported model folder (same architecture): its weights start the model and
             the EMA, its normaliser is kept, the optimizer and the step count start afresh.
@@ -687,10 +802,18 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
         quiet: no progress bar.
         aist_dir: AIST++ motions folder of the ``aist_amass`` data set.
         amass_dir: AMASS folder of the ``aist_amass`` data set.
+        humanml3d_index: HumanML3D's ``index.csv``: its AMASS subsequences (from `amass_dir`) instead of whole files.
+        classes: train on these classes of the data only (default: all it has).
         command: the command line to record in the model's training.json.
+        report: where the data summary, its warnings and notes go (a line at a time; None: nowhere).
 
     Returns:
         A `TrainResult`. SIGTERM / SIGINT also stop the run cleanly, with a checkpoint and an export.
+
+    Raises:
+        ValueError: a bad setting, unusable data (a class without a training window, no window at all, NaN or
+            infinite values), a run already in `out` without `resume`; nothing is written then.
+        NonFiniteLossError: a step's loss was not finite (the checkpoints written before it stay).
     """
     out = Path(out)
     checkpoint_path = out / CHECKPOINT_FILE
@@ -700,7 +823,22 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
     state = load_checkpoint(checkpoint_path) if resume else None
     if state is None and checkpoint_path.exists():
         raise ValueError(f"{out} already holds a run ({CHECKPOINT_FILE}); pass --resume or choose another --out")
-    windows = load_windows(config, aist_dir, amass_dir) if windows is None else windows
+    main_process = int(os.environ.get("RANK", "0")) == 0
+    say = (report or (lambda line: None)) if main_process else (lambda line: None)
+    spec = None
+    if windows is None:
+        spec = data_spec(config, aist_dir, amass_dir, humanml3d_index, classes)
+        split = load_training_data(spec, say)
+        windows, summary = split.train, split.summary
+    else:
+        if any(v is not None for v in (aist_dir, amass_dir, humanml3d_index, classes)):
+            raise ValueError("pass `windows` or the data's folders and classes, not both")
+        summary = summarize_windows(windows, stride=config.stride)
+        say(summary.table())
+        check_trainable(summary)
+    if config.num_classes is None:
+        say(f"classes: {len(windows.classes)} from the data ({', '.join(windows.classes)}); --num-classes N "
+            "insists on a number")  # fmt: skip
     normalizer = _normalizer_from_state(state["normalizer"]) if state is not None else None
     init_weights = None
     if init_from is not None:
@@ -711,8 +849,12 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
     data = prepare_data(windows, config, normalizer)
     config = replace(config, num_classes=len(data.classes))
     if state is not None:
+        _check_same_data(state, data.classes, spec)
         check_resumable(TrainConfig.from_dict(state["config"]), config)
     run = _build_run(config, data, out, state, init_weights)
+    run.data_record = None if spec is None else spec.to_dict()
+    if run.accelerator.is_main_process:
+        _write_summary(out, summary, spec)
     total = config.total_steps(len(data.labels))
     deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
     start_step, session_start = run.step, time.monotonic()
@@ -721,6 +863,8 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
     if run.step > start_step and run.step % config.checkpoint_every:
         _save(run)
     metadata = _metadata(run, reason, total, run.step - start_step, session_s, command)
+    metadata["data"] = None if spec is None else spec.to_dict()
+    metadata["data_summary"] = summary.to_dict()
     if init_from is not None:
         metadata["init_from"] = str(init_from)
     result = TrainResult(run.step, reason, run.elapsed_s, metadata["final_losses"], out / MODEL_SUBDIR,
@@ -731,6 +875,27 @@ def train(config: TrainConfig, out: str | Path, *, windows: WindowSet | None = N
                                                 "history": run.history}, indent=2) + "\n")
         plot_losses(run.history, out / CURVE_FILE)
     return result
+
+
+def _check_same_data(state: dict[str, Any], classes: Sequence[str], spec: DataSpec | None) -> None:
+    """Refuse to resume on other classes or other data than the checkpoint's (where it recorded its data)."""
+    if list(state["classes"]) != list(classes):
+        raise ValueError(f"cannot resume: the checkpoint was trained on classes {list(state['classes'])}, the data "
+                         f"gives {list(classes)}")  # fmt: skip
+    saved, now = state.get("data"), None if spec is None else spec.to_dict()
+    if saved is not None and now is not None and saved != now:
+        changed = sorted(k for k in saved if saved.get(k) != now.get(k))
+        raise ValueError(f"cannot resume: the data differs from the checkpoint's in {changed} "
+                         f"({', '.join(f'{k}={saved.get(k)!r}' for k in changed)})")  # fmt: skip
+
+
+def _write_summary(out: Path, summary: DataSummary, spec: DataSpec | None) -> None:
+    """``data_summary.txt`` (the table and its warnings) and ``data_summary.json`` (with the data's spec)."""
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [summary.table(), *(f"warning: {w}" for w in summary.warnings())]
+    (out / f"{SUMMARY_FILE}.txt").write_text("\n".join(lines) + "\n")
+    record = {"data": None if spec is None else spec.to_dict(), **summary.to_dict()}
+    (out / f"{SUMMARY_FILE}.json").write_text(json.dumps(record, indent=2) + "\n")
 
 
 def _metadata(run: _Run, reason: str, total: int, session_steps: int, session_s: float,
@@ -772,63 +937,174 @@ def plot_losses(history: Sequence[dict[str, float]], path: str | Path) -> Path |
 
 # ------------------------------------------------------------------------------------------------ command line
 
+_FIELD_HELP = {
+    "num_layers": "decoder layers",
+    "latent_dim": "the decoder's width",
+    "num_heads": "attention heads",
+    "ff_size": "feed-forward width",
+    "dropout": "dropout probability",
+    "dataset": "embedded (the shipped clips) or aist_amass (your --aist-dir / --amass-dir; implied by them)",
+    "window": "frames per training window (30 fps)",
+    "stride": "frames between window starts",
+    "num_classes": "the number of classes the data must have, or 'auto': as many as the data has",
+    "mirror": "add every training window's left/right mirror image",
+    "heading_copies": "copies of every window turned by a random heading",
+    "batch_size": "windows per optimizer step, over all processes",
+    "class_balance": "class-balanced batches drawn with replacement; --no-class-balance: epoch permutations",
+    "root_velocity": "the horizontal root as per-frame velocity; --no-root-velocity: EDGE's absolute positions",
+    "precondition": "EDM preconditioning of the x0 network",
+    "learning_rate": "the optimizer's learning rate",
+    "weight_decay": "the optimizer's weight decay",
+    "optimizer": "the optimizer",
+    "adan_betas": "Adan's three betas",
+    "max_grad_norm": "gradient clipping norm (0: no clipping)",
+    "ema_decay": "EMA decay of the weights",
+    "ema_warmup": "EMA warm-up: decay min(ema_decay, (1 + s) / (10 + s)) at step s",
+    "cond_drop_prob": "probability that an item trains the unconditional (null) output",
+    "num_train_timesteps": "diffusion steps of the cosine schedule",
+    "epochs": "passes over the training windows (clears the preset's max_steps unless --max-steps is given too)",
+    "max_steps": "optimizer steps of the run ('none': run --epochs); wins over epochs",
+    "checkpoint_every": "steps between checkpoints",
+    "log_every": "steps averaged into one entry of the loss log",
+    "mixed_precision": "no; bf16 (autocast, CPU or GPU); fp16 (GPU, loss scaling); auto: bf16 or fp16 on a GPU, "
+                       "no on a CPU",
+    "seed": "seeds the weights, the augmentation, the split, the data order and every step",
+}
+"""The help of each `TrainConfig` field's command-line option (``--num-layers`` for ``num_layers``)."""
+
+_ALIASES = {"learning_rate": ("--lr",), "max_steps": ("--steps",)}
+_CHOICES = {"dataset": DATASETS, "optimizer": OPTIMIZERS, "mixed_precision": MIXED_PRECISION}
+
+
+def _optional_int(text: str) -> int | None:
+    """An integer, or ``none`` / ``auto`` for None (take it from elsewhere: the data, the other run length)."""
+    if text.lower() in ("none", "auto"):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'auto' / 'none', got {text!r}") from None
+
+
+def _shown(value: Any, name: str) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if value is None:
+        return "auto" if name == "num_classes" else "none"
+    if isinstance(value, tuple):
+        return " ".join(f"{v:g}" for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _preset_values(name: str) -> str:
+    return "presets: " + ", ".join(f"{label} {_shown(getattr(config, name), name)}"
+                                   for label, config in sorted(PRESETS.items()))
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """One option per `TrainConfig` field (``--num-layers``, ...); an option not given is absent from the namespace.
+
+    The help of each shows every preset's value, so it is true whichever preset a run starts from.
+    """
+    group = parser.add_argument_group("settings (each overrides the --config preset's value, shown in brackets)")
+    for spec in fields(TrainConfig):
+        name = spec.name
+        flags = (f"--{name.replace('_', '-')}", *_ALIASES.get(name, ()))
+        common = {"dest": name, "default": argparse.SUPPRESS, "help": f"{_FIELD_HELP[name]} [{_preset_values(name)}]"}
+        kind = str(spec.type)
+        if kind == "bool":
+            group.add_argument(*flags, action=argparse.BooleanOptionalAction, **common)
+        elif name in _CHOICES:
+            group.add_argument(*flags, choices=_CHOICES[name], **common)
+        elif kind.startswith("tuple"):
+            group.add_argument(*flags, type=float, nargs=3, metavar=("B1", "B2", "B3"), **common)
+        elif kind == "int | None":
+            group.add_argument(*flags, type=_optional_int, metavar="N", **common)
+        else:
+            group.add_argument(*flags, type={"int": int, "float": float}[kind], **common)
+
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the training options to `parser` (shared with the ``dpa-motion train`` command)."""
-    parser.add_argument("--config", default="default", help=f"a preset: {', '.join(sorted(PRESETS))}")
+    """Add the training options to `parser`: the run's, the data's and one per `TrainConfig` field."""
+    presets = "default (1.8 M parameters, the embedded clips, CPU-sized) or paper (EDGE's sizes, your AIST++ / AMASS)"
+    parser.add_argument("--config", default="default", help=f"a preset: {presets} (default: %(default)s)")
     parser.add_argument("--config-file", help="a TrainConfig JSON file instead of a preset")
-    parser.add_argument("--out", required=True, help="output directory (checkpoint, model, log, loss curve)")
-    parser.add_argument("--steps", type=int, help="optimizer steps (overrides the config's max_steps)")
+    parser.add_argument("--out", required=True, help="output directory (checkpoint, model, log, loss curve, "
+                                                     "data summary)")  # fmt: skip
     parser.add_argument("--max-minutes", type=float, help="stop after this many minutes, saving everything")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     parser.add_argument("--init-from", metavar="MODEL_DIR",
                         help="fine-tune an exported model folder (same architecture; fresh optimizer and step count)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--seed", type=int, help="override the config's seed")
-    parser.add_argument("--batch-size", type=int, help="override the config's batch size")
-    parser.add_argument("--class-balance", action=argparse.BooleanOptionalAction, default=None,
-                        help="class-balanced batches drawn with replacement (default on), or epoch permutations")
-    parser.add_argument("--lr", type=float, help="override the config's learning rate")
-    parser.add_argument("--optimizer", choices=OPTIMIZERS, help="override the config's optimizer")
-    parser.add_argument("--ema-decay", type=float, help="override the config's EMA decay")
-    parser.add_argument("--checkpoint-every", type=int, help="override the config's checkpoint interval")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar (the data summary is still printed)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
-    parser.add_argument("--aist-dir", help="AIST++ motions folder (dataset aist_amass)")
-    parser.add_argument("--amass-dir", help="AMASS folder (dataset aist_amass)")
+    data = parser.add_argument_group("your own data (dataset aist_amass)")
+    data.add_argument("--aist-dir", metavar="DIR", help="AIST++'s motions/ folder (*.pkl named by genre: gBR_..., "
+                                                        "each genre a class)")  # fmt: skip
+    data.add_argument("--amass-dir", metavar="DIR", help="an AMASS folder, searched recursively for *_poses.npz / "
+                                                         "*_stageii.npz (the class everyday); shape files are "
+                                                         "skipped")  # fmt: skip
+    data.add_argument("--humanml3d-index", metavar="CSV", help="HumanML3D's index.csv: train on its AMASS "
+                                                               "subsequences (of --amass-dir) instead of whole files")
+    data.add_argument("--classes", type=lambda text: tuple(c.strip() for c in text.split(",") if c.strip()),
+                      metavar="A,B,...", help="train on these classes of the data only (default: all it has)")
+    add_config_arguments(parser)
     return parser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``python -m dpa_edge.train`` argument parser."""
-    parser = argparse.ArgumentParser(prog="python -m dpa_edge.train", description=__doc__.split("\n")[0])
+    """The ``dpa-motion train`` argument parser (also ``python -m dpa_edge.train`` and ``accelerate launch``)."""
+    description = ("Train a class-conditioned EDGE DanceDecoder with EDGE's recipe on the embedded clips or on your "
+                   "own AIST++ / AMASS / HumanML3D data.")
+    parser = argparse.ArgumentParser(prog="dpa-motion train", description=description,
+                                     epilog="Several GPUs: accelerate launch --num_processes N -m dpa_edge.train "
+                                            "OPTIONS; several CPU processes: torchrun --nproc_per_node N -m "
+                                            "dpa_edge.train OPTIONS (the same options).")  # fmt: skip
     return add_train_arguments(parser)
 
 
-_OVERRIDES = {"steps": "max_steps", "seed": "seed", "batch_size": "batch_size", "class_balance": "class_balance",
-              "lr": "learning_rate",
-              "optimizer": "optimizer", "ema_decay": "ema_decay", "checkpoint_every": "checkpoint_every"}
+def config_from_args(args: argparse.Namespace, report: Callable[[str], None] | None = None) -> TrainConfig:
+    """The preset or config file of `args` with its command-line settings applied.
 
-
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The preset or config file of `args` with its command-line overrides applied."""
+    ``--epochs`` alone clears the preset's ``max_steps`` (so the epochs count); data folders given with the
+    embedded data set of a preset switch it to ``aist_amass`` (a note goes to `report`); an explicit
+    ``--dataset embedded`` with data folders is refused.
+    """
     config = TrainConfig.from_json(args.config_file) if args.config_file else preset(args.config)
-    changes = {name: getattr(args, option) for option, name in _OVERRIDES.items()
-               if getattr(args, option) is not None}
+    changes = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
+    if changes.get("epochs") is not None and "max_steps" not in changes:
+        changes["max_steps"] = None
+    folders = [f"--{n.replace('_', '-')}" for n in ("aist_dir", "amass_dir", "humanml3d_index")
+               if getattr(args, n, None) is not None]  # fmt: skip
+    if folders and changes.get("dataset", config.dataset) == "embedded":
+        if changes.get("dataset") == "embedded":
+            raise ValueError(f"--dataset embedded reads no folders, but {' and '.join(folders)} were given: drop "
+                             "--dataset (or say --dataset aist_amass) to train on your data")  # fmt: skip
+        changes["dataset"] = "aist_amass"
+        if report is not None:
+            report(f"note: {' and '.join(folders)} given: dataset aist_amass (the preset's window {config.window} "
+                   f"and stride {config.stride} kept; --config paper has the paper's 150 and 15)")  # fmt: skip
     return replace(config, **changes)
 
 
 def run_from_args(args: argparse.Namespace, command: str | None = None) -> int:
-    """Train as the parsed `args` say; print the outcome; return the exit status."""
+    """Train as the parsed `args` say; print the outcome; return the exit status (2: bad input, 1: diverged)."""
+    prog = "dpa-motion train"
     try:
-        config = config_from_args(args)
+        config = config_from_args(args, report=print)
         if args.threads is not None:
             torch.set_num_threads(args.threads)
         result = train(config, args.out, resume=args.resume, init_from=args.init_from,
-                       max_minutes=args.max_minutes, quiet=args.quiet,
-                       aist_dir=args.aist_dir, amass_dir=args.amass_dir, command=command)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"error: {error}", file=sys.stderr)
+                       max_minutes=args.max_minutes, quiet=args.quiet, aist_dir=args.aist_dir,
+                       amass_dir=args.amass_dir, humanml3d_index=args.humanml3d_index, classes=args.classes,
+                       command=command)  # fmt: skip
+    except NonFiniteLossError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
         return 2
+    if int(os.environ.get("RANK", "0")) != 0:  # one outcome for a run of several processes
+        return 0
     losses = ", ".join(f"{k} {v:.4f}" for k, v in result.final_losses.items())
     print(f"{result.stop_reason} at step {result.step} after {result.elapsed_s / 60:.1f} min; {losses}")
     print(f"model: {result.model_dir}; log: {result.log_path}")
@@ -836,10 +1112,10 @@ def run_from_args(args: argparse.Namespace, command: str | None = None) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m dpa_edge.train``."""
+    """Entry point of ``dpa-motion train`` (and of ``python -m dpa_edge.train`` / ``accelerate launch -m``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    return run_from_args(args, command="python -m dpa_edge.train " + " ".join(argv))
+    return run_from_args(args, command="dpa-motion train " + " ".join(argv))
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ from dpa_edge.export import atomic_output
 from dpa_edge.methods import METHOD_TITLES
 from dpa_edge.representation import FPS
 from dpa_edge.skeleton import skeleton_for_joints
+from dpa_edge.timelines import parse_timeline
 
 __all__ = [
     "DEFAULT_FPS",
@@ -228,8 +229,11 @@ def _subtitle(arrays: Mapping[str, np.ndarray]) -> str:
     """``source → target``, or the timeline's classes in turn."""
     timeline = _text(arrays, "timeline")
     if timeline:
-        stops = [entry.rpartition(":") for entry in timeline.split(",")]
-        return " → ".join(f"{stop[0]} (segment {stop[2]})" for stop in stops)
+        try:
+            stops = parse_timeline(timeline)  # as `dpa-motion transition` wrote it (`format_timeline`)
+        except ValueError:  # not CLASS:SEGMENT,...: shown as written
+            return timeline
+        return " → ".join(f"{name} (segment {index})" for name, index in stops)
     source, target = _text(arrays, "source"), _text(arrays, "target")
     if source or target:
         return f"{source or '?'} → {target or '?'}"

@@ -34,12 +34,12 @@ from dpa_edge.methods import DEFAULT_MDPA, DIAGNOSTIC_METHODS, SCHEDULE_METHODS 
 
 SCHEDULES = (*SCHEDULE_METHODS, *DIAGNOSTIC_METHODS, "mdpa")
 FIDS = ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")
-OVERLAP_ONLY = {**DEFAULT_MDPA, "energy_weight": 0.0}
+OVERLAP_ONLY = {**DEFAULT_MDPA.as_dict(), "energy_weight": 0.0}
 RUNS = {  # name -> (hold_target, methods, M-DPA knobs)
-    "paper pins": (1, SCHEDULES, DEFAULT_MDPA),
+    "paper pins": (1, SCHEDULES, DEFAULT_MDPA.as_dict()),
     "paper pins, overlap cost only": (1, ("mdpa",), OVERLAP_ONLY),
     # step's weights (0, 1, 1, ...) are the same under both pins: run once.
-    "target held 2 segments": (2, tuple(m for m in SCHEDULES if m != "step"), DEFAULT_MDPA),
+    "target held 2 segments": (2, tuple(m for m in SCHEDULES if m != "step"), DEFAULT_MDPA.as_dict()),
 }
 
 

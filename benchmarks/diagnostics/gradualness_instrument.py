@@ -27,6 +27,7 @@ import torch
 from dpa_edge import evaluate
 from dpa_edge.classifier import accuracy
 from dpa_edge.data.windows import cut_windows, embedded_windows
+from dpa_edge.pretrained import load_pretrained
 from dpa_edge.protocol import GRADUAL_FRACTION
 
 METHODS = ("linear", "sine", "step", "mdpa")
@@ -93,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    bundle = evaluate.load_model(args.model)
-    length = bundle[0].config.seq_len
+    loaded = load_pretrained(args.model)  # None: the shipped default
+    bundle = (loaded.model, loaded.normalizer, loaded.classes)
+    length = loaded.model.config.seq_len
     train, test = (embedded_windows(split, window=length) for split in ("train", "test"))
     table = evaluate.load_classifier(args.classifier, train)
     short = evaluate.load_classifier(args.fine_classifier, train, frames=args.frames)

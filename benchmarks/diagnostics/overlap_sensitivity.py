@@ -20,6 +20,7 @@ from guidance_gap import class_predictions_on_unconditional_paths
 
 from dpa_edge import evaluate
 from dpa_edge.methods import DEFAULT_MDPA
+from dpa_edge.pretrained import load_pretrained
 from dpa_guidance import ControlEnergyGuidance
 
 PICKS = (5, 20, 40, 49)
@@ -67,14 +68,15 @@ def main() -> None:
     parser.add_argument("--segments", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    model, normalizer, classes = evaluate.load_model(args.model)
+    loaded = load_pretrained(args.model)  # None: the shipped default
+    model, normalizer, classes = loaded.model, loaded.normalizer, loaded.classes
     config = evaluate.CompareConfig(num_segments=args.segments)
     sampler = evaluate.make_sampler(model, normalizer, config)
     free = slice(1, args.segments - 2)  # seams between two free segments (the pinned ones have no dx)
     print(f"|e_k+1| / |b_k| on seams {list(range(args.segments))[free]} (1 = symmetric), and c_t E / C in J; "
           f"steps {PICKS}")
     for target in [c for c in classes if c != "everyday"]:
-        guidance = RecordingGuidance(guidance_scale=config.guidance_scale, solver="exact", **DEFAULT_MDPA)
+        guidance = RecordingGuidance(guidance_scale=config.guidance_scale, solver="exact", **DEFAULT_MDPA.as_dict())
         sampler.sample(source=torch.tensor(classes.index("everyday")), target=torch.tensor(classes.index(target)),
                        null=evaluate.null_condition(model), num_segments=args.segments, batch_size=args.batch,
                        feature_dim=model.config.nfeats, guidance=guidance, num_inference_steps=50, eta=1.0,

@@ -49,7 +49,7 @@ def run(bundle, windows, classifier, fine_classifier, num_clips: int, sources: t
     if not evaluate.process_state().is_main_process:
         return None
     config = {"num_clips": num_clips, "seed": SWEEP_SEED, "gt_split": "train", "guidance_scale": 2.0,
-              "num_segments": evaluate.CompareConfig().num_segments, "mdpa": DEFAULT_MDPA,
+              "num_segments": evaluate.CompareConfig().num_segments, "mdpa": DEFAULT_MDPA.as_dict(),
               "seconds": time.perf_counter() - start}
     return {"config": config, "rows": rows}
 

@@ -19,7 +19,10 @@ SMPL-22 at 30 fps, Z-up (as the EDGE adapter uses):
   HumanAct12 rows are not in AMASS and are left out.
 
 A malformed file (empty, truncated, not a pickle / npz / csv, a missing key, a wrong shape, no frames, NaN
-or infinite values) is refused with `dpa_edge.readers.MotionFileError` naming the file and the problem.
+or infinite values) is refused with `dpa_edge.readers.MotionFileError` naming the file and the problem; so is a
+folder without a single motion file (the message says which files were expected and what the folder holds).
+The folder loaders read motion files only and count the others they skip (`find_aist_motions`,
+`find_amass_motions`); `dpa_edge.data.sources` reads whole data sets and reports those counts.
 """
 
 from __future__ import annotations
@@ -59,16 +62,22 @@ __all__ = [
     "AIST_FPS",
     "AIST_GENRES",
     "AMASS_MOTION_SUFFIXES",
+    "AistFolder",
     "AmassFolder",
     "HUMANML3D_FPS",
     "HUMANML3D_TRIMS",
     "aist_root_positions",
+    "find_aist_motions",
     "find_amass_motions",
+    "humanml3d_clips",
+    "humanml3d_index_rows",
     "load_aist",
     "load_aist_motion",
     "load_amass",
     "load_amass_motion",
     "load_humanml3d",
+    "no_aist_motions",
+    "no_amass_motions",
     "read_humanml3d_index",
     "safe_load_pickle",
 ]
@@ -267,12 +276,65 @@ def load_aist_motion(path: str | Path, fps: float = AIST_FPS) -> MotionClip:
     return _to_clip(body, trans, fps, path.stem, AIST_GENRES[code], str(path), y_up=True)
 
 
-def load_aist(folder: str | Path, fps: float = AIST_FPS) -> list[MotionClip]:
-    """Every ``*.pkl`` in an AIST++ motions folder, sorted by name."""
+class AistFolder(NamedTuple):
+    """The files of an AIST++ motions folder: its motion pkl files and the others, both sorted."""
+
+    motions: list[Path]
+    skipped: list[Path]
+
+
+def _is_aist_motion(path: Path) -> bool:
+    return path.suffix == ".pkl" and path.name.split("_", 1)[0] in AIST_GENRES
+
+
+def find_aist_motions(folder: str | Path) -> AistFolder:
+    """The motion files of an AIST++ motions folder (``*.pkl`` named by a genre code) and the files skipped.
+
+    AIST++ keeps its motions in one flat folder (``motions/``); any other file there (a pkl not named by a genre
+    code, a text file) is `AistFolder.skipped`. Subfolders are not searched.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"AIST++ motion folder not found: {folder}")
-    return [load_aist_motion(p, fps) for p in sorted(folder.glob("*.pkl"))]
+    motions, skipped = [], []
+    for path in sorted(p for p in folder.iterdir() if p.is_file()):
+        (motions if _is_aist_motion(path) else skipped).append(path)
+    return AistFolder(motions, skipped)
+
+
+def no_aist_motions(folder: str | Path, found: AistFolder) -> MotionFileError:
+    """The error for an AIST++ folder without motion files: what was expected and what is there instead."""
+    folder = Path(folder)
+    hint = f"; it has a motions/ subfolder: pass {folder / 'motions'}" if (folder / "motions").is_dir() else ""
+    others = f"{len(found.skipped)} other files ({_some(found.skipped)})" if found.skipped else "no files"
+    return MotionFileError(folder, f"holds no AIST++ motion files: expected *.pkl files named by a genre code "
+                                   f"{sorted(AIST_GENRES)} such as gBR_sBM_cAll_d04_mBR0_ch01.pkl (the motions/ "
+                                   f"folder of AIST++), found {others}{hint}")  # fmt: skip
+
+
+def _some(paths: list[Path], count: int = 3) -> str:
+    names = ", ".join(p.name for p in paths[:count])
+    return names + (f", ... {len(paths) - count} more" if len(paths) > count else "")
+
+
+def load_aist(folder: str | Path, fps: float = AIST_FPS) -> list[MotionClip]:
+    """Every motion pkl of an AIST++ motions folder (`find_aist_motions`), sorted by name.
+
+    Other files are skipped; how many is logged (a warning of this module's logger).
+
+    Raises:
+        FileNotFoundError: no such folder.
+        MotionFileError: the folder holds no motion file (the message says what was expected), or a motion
+            file is malformed.
+    """
+    folder = Path(folder)
+    found = find_aist_motions(folder)
+    if not found.motions:
+        raise no_aist_motions(folder, found)
+    if found.skipped:
+        _log.warning("%s: read %d AIST++ motion files, skipped %d other files (%s)", folder, len(found.motions),
+                     len(found.skipped), _some(found.skipped))  # fmt: skip
+    return [load_aist_motion(p, fps) for p in found.motions]
 
 
 def _amass_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
@@ -320,14 +382,28 @@ def find_amass_motions(folder: str | Path) -> AmassFolder:
     return AmassFolder(motions, skipped)
 
 
+def no_amass_motions(folder: str | Path, found: AmassFolder) -> MotionFileError:
+    """The error for an AMASS folder without motion files: what was expected and what is there instead."""
+    others = f"{len(found.skipped)} other npz files ({_some(found.skipped)})" if found.skipped else "no npz files"
+    return MotionFileError(folder, "holds no AMASS motion files: expected " + " or ".join(
+        f"*{s}" for s in AMASS_MOTION_SUFFIXES) + f" (SMPL-H, SMPL-X) in it or its subfolders, found {others}")
+
+
 def load_amass(folder: str | Path, label: str = SOURCE_CLASS) -> list[MotionClip]:
     """Every motion file under an AMASS folder (`find_amass_motions`, sorted) as clips of one class.
 
     The other npz files (body shapes) are skipped; how many is logged (a warning of this module's logger)
     and is ``len(find_amass_motions(folder).skipped)``.
+
+    Raises:
+        FileNotFoundError: no such folder.
+        MotionFileError: the folder holds no motion file (the message says what was expected), or a motion
+            file is malformed.
     """
     folder = Path(folder)
     motions, skipped = find_amass_motions(folder)
+    if not motions:
+        raise no_amass_motions(folder, AmassFolder(motions, skipped))
     if skipped:
         _log.warning("%s: read %d AMASS motion files (%s), skipped %d other npz files (body shapes such as "
                      "shape.npz or *_stagei.npz)", folder, len(motions), " / ".join(f"*{s}" for s in
@@ -337,7 +413,13 @@ def load_amass(folder: str | Path, label: str = SOURCE_CLASS) -> list[MotionClip
 
 def read_humanml3d_index(path: str | Path) -> list[dict[str, Any]]:
     """HumanML3D's index.csv rows (``source_path, start_frame, end_frame, new_name``), HumanAct12 left out."""
+    return humanml3d_index_rows(path)[0]
+
+
+def humanml3d_index_rows(path: str | Path) -> tuple[list[dict[str, Any]], int]:
+    """HumanML3D's index.csv rows from AMASS (as `read_humanml3d_index`) and how many HumanAct12 rows were left out."""
     path = Path(path)
+    left_out = 0
     text = read_text(path, "HumanML3D index")
     rows = []
     with reading(path, "HumanML3D's index.csv"):
@@ -352,6 +434,7 @@ def read_humanml3d_index(path: str | Path) -> list[dict[str, Any]]:
                 raise MotionFileError(path, f"line {reader.line_num} does not have the header's {len(fields)} "
                                             "columns")  # fmt: skip
             if "humanact12" in row["source_path"]:
+                left_out += 1
                 continue
             try:
                 row["start_frame"], row["end_frame"] = int(row["start_frame"]), int(row["end_frame"])
@@ -360,7 +443,7 @@ def read_humanml3d_index(path: str | Path) -> list[dict[str, Any]]:
                                             f"numbers, got {row['start_frame'][:20]!r} and "
                                             f"{row['end_frame'][:20]!r}") from None  # fmt: skip
             rows.append(row)
-    return rows
+    return rows, left_out
 
 
 def _amass_file(source_path: str, amass_root: Path) -> Path:
@@ -375,11 +458,21 @@ def load_humanml3d(index_path: str | Path, amass_root: str | Path, label: str = 
     A row's frames count at 20 fps after the subset's trim (`HUMANML3D_TRIMS`); HumanML3D downsamples
     AMASS by ``int(mocap_framerate / 20)``, so source frame = (trim frames + row frame) * that step.
     """
+    return humanml3d_clips(read_humanml3d_index(index_path), index_path, amass_root, label)
+
+
+def humanml3d_clips(rows: list[dict[str, Any]], index_path: str | Path, amass_root: str | Path,
+                    label: str = SOURCE_CLASS) -> list[MotionClip]:
+    """The clips of index rows already read (`humanml3d_index_rows`) from `index_path`, as `load_humanml3d`."""
     amass_root = Path(amass_root)
     clips, loaded = [], {}
-    for row in read_humanml3d_index(index_path):
+    for row in rows:
         path = _amass_file(row["source_path"], amass_root)
         if path not in loaded:
+            if not path.is_file():
+                raise FileNotFoundError(f"{index_path}: row {row['new_name']!r} names {row['source_path']!r}, but "
+                                        f"{path} does not exist: the AMASS folder must be the one its source_path "
+                                        "column points into (pose_data/<subset>/...)")  # fmt: skip
             loaded[path] = _amass_arrays(path)
         poses, trans, fps = loaded[path]
         step = int(fps / HUMANML3D_FPS)

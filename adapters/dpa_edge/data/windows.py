@@ -1,7 +1,8 @@
 """Windows, splits and augmentation: the paper's rules for the real data sets, and the embedded set's own.
 
 Real data sets (AIST++, AMASS / HumanML3D), as the paper: 5 s windows (150 frames at 30 fps), stride 0.5 s
-(15 frames), an 80/20 split by sequence (per class, seeded) before windowing.
+(15 frames), an 80/20 split by sequence (per class, seeded; a class of two or more sequences keeps at least one
+on each side) before windowing. `dpa_edge.data.sources` reads whole data sets this way.
 
 The embedded set (`embedded_windows`): its DeepMimic clips last 1-4 s, so by default 1 s (30-frame) windows
 with a stride of 5 frames; clips marked ``wrap`` are tiled end to end to `wrap_seconds` (root heading and
@@ -50,6 +51,7 @@ __all__ = [
     "rotate_heading",
     "sequence_split",
     "split_clip_by_time",
+    "stack_clip_windows",
     "tile_clip",
 ]
 
@@ -308,7 +310,11 @@ def print_window_counts(counts: Mapping[str, Mapping[str, int]]) -> None:
 def sequence_split(
     clips: Sequence[MotionClip], train_fraction: float = TRAIN_FRACTION, seed: int = 0
 ) -> tuple[list[MotionClip], list[MotionClip]]:
-    """The paper's split by sequence: per class, a seeded shuffle, the first `train_fraction` for training."""
+    """The paper's split by sequence: per class, a seeded shuffle, the first `train_fraction` for training.
+
+    A class of two or more sequences keeps at least one on each side (two sequences split 1 / 1, not 2 / 0);
+    a class of one sequence has it in training only.
+    """
     if not 0.0 < train_fraction < 1.0:
         raise ValueError(f"`train_fraction` must be in (0, 1), got {train_fraction}")
     generator = torch.Generator().manual_seed(seed)
@@ -317,9 +323,24 @@ def sequence_split(
         members = sorted((c for c in clips if c.label == label), key=lambda c: c.name)
         order = torch.randperm(len(members), generator=generator).tolist()
         cut = round(len(members) * train_fraction)
+        if len(members) >= 2:
+            cut = min(max(cut, 1), len(members) - 1)
         train += [members[i] for i in order[:cut]]
         test += [members[i] for i in order[cut:]]
     return train, test
+
+
+def stack_clip_windows(
+    clips: Sequence[MotionClip], classes: Sequence[str], window: int = PAPER_WINDOW, stride: int = PAPER_STRIDE
+) -> WindowSet:
+    """Every `window`-frame window every `stride` frames of each clip, labelled by its index in `classes`.
+
+    A clip shorter than `window` gives none; a clip whose label is not in `classes` is refused.
+    """
+    unknown = sorted({clip.label for clip in clips} - set(classes))
+    if unknown:
+        raise ValueError(f"clips of classes {unknown} are not among `classes` {list(classes)}")
+    return _stack_windows(clips, window, stride, classes, {})
 
 
 def dataset_windows(
