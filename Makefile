@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install clean
+.PHONY: demo test lint install clean gpu-smoke
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,11 @@ lint: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/dpa-motion demo --out demo_output
+
+# A few optimizer steps of the paper model with mixed precision on 1 and 2 processes (benchmarks/gpu_smoke.py; on the
+# CPU without CUDA). It uses the Python given, not a fresh venv: `make gpu-smoke PY=python3 SMOKE_ARGS="--steps 10"`.
+gpu-smoke:
+	$(PY) benchmarks/gpu_smoke.py $(SMOKE_ARGS)
 
 clean:
 	rm -rf $(VENV) demo_output

@@ -17,8 +17,8 @@ solver alone (box QP on prebuilt K x K systems, B = 64, K = 16) and the construc
 fresh process, and prints the wall time and the peak memory it adds (peak RSS over the RSS before sampling), per
 segment too: both should stay flat in K.
 
-    python benchmarks/bench_sampler.py [--repeats 5] [--threads 2]
-    python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2]
+    python benchmarks/bench_sampler.py [--repeats 5] [--threads 2] [--clock wall|cpu]
+    python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2] [--clock wall|cpu]
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ LENGTH, OVERLAP, CHANNELS = 60, 30, 139
 BATCH, SEGMENTS, STEPS = 4, 6, 20
 SCALING_SEGMENTS, SCALING_BATCHES = (2, 4, 8, 16, 32, 64), (1, 8)
 TWO_PASS = "two-pass (EDGE)"
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = time.perf_counter  # --clock cpu: the process's CPU time (with --threads 1, blind to a shared CPU's waits)
 
 
 class TinyDenoiser(nn.Module):
@@ -71,9 +73,9 @@ class TimedModel:
         self.model, self.seconds = model, 0.0
 
     def __call__(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        start = time.perf_counter()
+        start = clock()
         out = self.model(x, t, cond)
-        self.seconds += time.perf_counter() - start
+        self.seconds += clock() - start
         return out
 
 
@@ -147,13 +149,14 @@ def bench_sampling(repeats: int) -> None:
     for r in range(repeats):
         for name in names[r % len(names):] + names[: r % len(names)]:  # alternate, starting one later each round
             model_fn.seconds = 0.0
-            start = time.perf_counter()
+            start = clock()
             runners[name](STEPS, r)
-            wall[name].append(time.perf_counter() - start)
+            wall[name].append(clock() - start)
             inside[name].append(model_fn.seconds)
     bound = (3 * SEGMENTS - 2) / (2 * SEGMENTS)
     print(f"model: {params / 1e6:.2f} M parameters; batch {BATCH}, K={SEGMENTS}, L={LENGTH}, overlap {OVERLAP}, "
-          f"D={CHANNELS}, {STEPS} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each")
+          f"D={CHANNELS}, {STEPS} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each, "
+          f"{'CPU' if clock is time.process_time else 'wall'} time")
     print(f"  ratio: over two-pass sampling (fastest / fastest, median / median); bound (3K-2)/(2K) = {bound:.4f}, "
           f"bound + 5 % = {1.05 * bound:.4f}")
     print("  outside: the share of a run's wall time spent outside the model (fastest run's; median over runs)")
@@ -228,26 +231,27 @@ def scaling_one(num_segments: int, batch: int, steps: int, repeats: int) -> dict
     walls, outside = [], []
     for r in range(repeats):
         model_fn.seconds = 0.0
-        start = time.perf_counter()
+        start = clock()
         sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), generator=torch.Generator().manual_seed(r),
                        **kwargs)
-        walls.append(time.perf_counter() - start)
+        walls.append(clock() - start)
         outside.append(walls[-1] - model_fn.seconds)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KB on Linux
     best = min(range(repeats), key=lambda i: walls[i])
     return {"wall": walls[best], "outside": outside[best], "peak_added_mb": peak - before}
 
 
-def bench_scaling(steps: int, repeats: int, threads: int | None) -> None:
+def bench_scaling(steps: int, repeats: int, threads: int | None, clock_name: str) -> None:
     print(f"whole-sequence sampling, M-DPA exact, {steps} DDIM steps, L={LENGTH}, overlap {OVERLAP}, D={CHANNELS}, "
-          f"{threads or torch.get_num_threads()} threads; each row a fresh process, fastest of {repeats}")
+          f"{threads or torch.get_num_threads()} threads, {clock_name} time; each row a fresh process, fastest of "
+          f"{repeats}")
     header = (f"  {'B':>2s} {'K':>3s} {'wall s':>8s} {'ms/segment/step':>16s} {'outside model':>14s} "
               f"{'peak added MB':>14s} {'MB/segment':>11s}")
     print(header)
     for batch in SCALING_BATCHES:
         for num_segments in SCALING_SEGMENTS:
             command = [sys.executable, __file__, "--mode", "scaling-one", "--segments", str(num_segments),
-                       "--batch", str(batch), "--steps", str(steps), "--repeats", str(repeats)]
+                       "--batch", str(batch), "--steps", str(steps), "--repeats", str(repeats), "--clock", clock_name]
             if threads:
                 command += ["--threads", str(threads)]
             row = json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout)
@@ -261,16 +265,20 @@ def main() -> None:
     parser.add_argument("--mode", choices=("sampling", "scaling", "scaling-one"), default="sampling")
     parser.add_argument("--repeats", type=int, default=None, help="default 5 (sampling), 1 (scaling)")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
+                        help="wall time (default) or the process's CPU time (use with --threads 1 on a shared CPU)")
     parser.add_argument("--steps", type=int, default=4, help="--mode scaling: DDIM steps (default %(default)s)")
     parser.add_argument("--segments", type=int, default=SEGMENTS, help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.mode == "scaling-one":
         print(json.dumps(scaling_one(args.segments, args.batch, args.steps, args.repeats or 1)))
     elif args.mode == "scaling":
-        bench_scaling(args.steps, args.repeats or 1, args.threads)
+        bench_scaling(args.steps, args.repeats or 1, args.threads, args.clock)
     else:
         bench_solver()
         bench_sampling(args.repeats or 5)

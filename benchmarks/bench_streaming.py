@@ -14,10 +14,10 @@ time to the first segment against one window's sampling time (a `sample` of W se
 
 ``--mode commits``: at K = 64 (``--segments``), every commit C = 1 .. W - 1: throughput over the whole
 sequence's, the first segment's latency and the look-ahead W - C (segments a committed segment was denoised
-with beyond itself).
+with beyond itself). ``--mode windows``: the same for W = 3, 4, 6, 8 at the default commit.
 
-    python benchmarks/bench_streaming.py [--mode table|commits] [--model tiny|gaussian] [--window 4]
-        [--commit C] [--threads 2] [--repeats 1]
+    python benchmarks/bench_streaming.py [--mode table|commits|windows] [--model tiny|gaussian] [--window 4]
+        [--commit C] [--threads 2] [--repeats 1] [--clock wall|cpu]
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from dpa_guidance.testing import NULL_CLASS, GaussianClassModel  # noqa: E402
 
 STEPS = 10
 SEGMENTS = (16, 64, 256)
+WINDOWS = (3, 4, 6, 8)
 MODELS = {"tiny": (60, 30, 139), "gaussian": (30, 15, 16)}  # L, overlap, channels
 
 
@@ -76,21 +77,22 @@ def _rss_mb() -> float:
         return int(statm.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def measure(model: str, kind: str, num_segments: int, window: int, commit: int | None, repeats: int) -> dict:
-    """One measurement in this process: fastest wall time, its first segment's latency, peak RSS (MB)."""
+def measure(model: str, kind: str, num_segments: int, window: int, commit: int | None, repeats: int,
+            clock=time.perf_counter) -> dict:
+    """One measurement in this process: fastest time, its first segment's latency, peak RSS (MB)."""
     sampler = make_sampler(model)
     before = _rss_mb()
     best = None
     for r in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         first = None
         if kind == "stream":
             extra = {} if commit is None else {"commit_segments": commit}
             for _ in sampler.stream(window_segments=window, **extra, **conditions(model, num_segments, r)):
-                first = time.perf_counter() - start if first is None else first  # segments dropped as they come
+                first = clock() - start if first is None else first  # segments dropped as they come
         else:  # "sample": the whole sequence in one call; its first segment comes with the last
             sampler.sample(**conditions(model, num_segments, r))
-        wall = time.perf_counter() - start
+        wall = clock() - start
         if best is None or wall < best["wall"]:
             best = {"wall": wall, "first": wall if first is None else first}
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KB on Linux
@@ -99,7 +101,8 @@ def measure(model: str, kind: str, num_segments: int, window: int, commit: int |
 
 def run_fresh(args: argparse.Namespace, kind: str, num_segments: int, commit: int | None = None) -> dict:
     command = [sys.executable, __file__, "--run", kind, "--segments", str(num_segments), "--model", args.model,
-               "--window", str(args.window), "--threads", str(args.threads), "--repeats", str(args.repeats)]
+               "--window", str(args.window), "--threads", str(args.threads), "--repeats", str(args.repeats),
+               "--clock", args.clock]
     if commit is not None:
         command += ["--commit", str(commit)]
     return json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout)
@@ -136,25 +139,45 @@ def commits(args: argparse.Namespace) -> None:
               f"{row['first'] / window['wall']:>9.2f}")
 
 
+def windows(args: argparse.Namespace) -> None:
+    K = args.segments
+    whole = run_fresh(args, "sample", K)
+    print(f"K={K}: whole sequence {whole['wall']:.2f} s; every window with the default commit (W - 1)")
+    header = (f"{'window':>6} {'commit':>6} {'wall s':>8} {'x whole':>8} {'first segment s':>16} {'one window s':>13} "
+              f"{'x window':>9} {'peak RSS MB':>12}")
+    print(header)
+    print("-" * len(header))
+    for W in WINDOWS:
+        args.window = W
+        window = run_fresh(args, "sample", W)
+        row = run_fresh(args, "stream", K)
+        print(f"{W:>6} {default_commit(W):>6} {row['wall']:>8.2f} {whole['wall'] / row['wall']:>8.3f} "
+              f"{row['first']:>16.3f} {window['wall']:>13.3f} {row['first'] / window['wall']:>9.2f} "
+              f"{row['peak_mb']:>12.0f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--mode", choices=("table", "commits"), default="table")
+    parser.add_argument("--mode", choices=("table", "commits", "windows"), default="table")
     parser.add_argument("--model", choices=tuple(MODELS), default="tiny")
     parser.add_argument("--window", type=int, default=4)
     parser.add_argument("--commit", type=int, default=None, help="default: the sampler's")
     parser.add_argument("--segments", type=int, default=64, help="--mode commits: K (default %(default)s)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=1, help="fastest of this many runs per measurement")
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="wall time (default) or the process's CPU time (use with --threads 1 on a shared CPU)")
     parser.add_argument("--run", choices=("stream", "sample"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.run:
-        print(json.dumps(measure(args.model, args.run, args.segments, args.window, args.commit, args.repeats)))
+        clock = time.process_time if args.clock == "cpu" else time.perf_counter
+        print(json.dumps(measure(args.model, args.run, args.segments, args.window, args.commit, args.repeats, clock)))
         return
     print(f"{args.model} model, L={MODELS[args.model][0]}, overlap {MODELS[args.model][1]}, {MODELS[args.model][2]} "
           f"channels, {STEPS} DDIM steps, eta 1, batch 1, M-DPA exact; window {args.window}; {args.threads} "
-          f"thread(s), fastest of {args.repeats}, each measurement a fresh process")
-    table(args) if args.mode == "table" else commits(args)
+          f"thread(s), {args.clock} time, fastest of {args.repeats}, each measurement a fresh process")
+    {"table": table, "commits": commits, "windows": windows}[args.mode](args)
 
 
 if __name__ == "__main__":

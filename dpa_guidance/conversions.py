@@ -131,9 +131,16 @@ def from_x0(x0: torch.Tensor, x_t: torch.Tensor, prediction_type: str, level: No
     return (x0 - offset) / _bcast(scale, x0)
 
 
-def _bcast(coef: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """Reshape a scalar or (B,) coefficient to broadcast against ``like`` (B, ...), in its dtype."""
-    coef = torch.as_tensor(coef, device=like.device).to(like.dtype)
+def _bcast(coef: torch.Tensor, like: torch.Tensor) -> torch.Tensor | float:
+    """Reshape a scalar or (B,) coefficient to broadcast against ``like`` (B, ...), in its dtype.
+
+    A 0-dim host coefficient comes back as a Python float of that dtype's value: the same product, and no copy
+    to an accelerator (which would wait for its queued work).
+    """
+    coef = torch.as_tensor(coef)
+    if coef.dim() == 0 and coef.device.type == "cpu":
+        return float(coef.to(like.dtype))
+    coef = coef.to(like.device).to(like.dtype)
     if coef.dim() == 0:
         return coef
     return coef.reshape(coef.shape + (1,) * (like.dim() - coef.dim()))

@@ -20,6 +20,20 @@ least weight that reaches the requested progress). Its ends stay the pins, sourc
 :class:`CalibratedSchedule` is that schedule as a callable that :class:`~dpa_guidance.guidance.ScheduleGuidance`
 runs; :class:`CalibratedGuidance` is the same guider with the response in its configuration (saved and named
 ``"calibrated"``). :func:`measure_response` measures a response with a sampler and an instrument.
+
+*M-DPA at a pace* (:class:`CalibratedControlEnergyGuidance`): the optimiser is given the calibrated weights
+``w_ref_k = r^-1(tau(u_k))`` of the requested profile and solves, still exactly per step (or with Adam),
+
+    min_w  J(w) + prior_weight * sum_k (w_k - w_ref_k)^2,
+
+J the paper's objective (control energy and overlap cost, :mod:`dpa_guidance.energy`), starting from ``w_ref``
+(``init = "reference"``), so that the exact solver's trust region is centred on the requested pace rather than on
+the linear ramp. The prior weight `DEFAULT_PACE_PRIOR_WEIGHT` is of the order of J's own curvature per segment at
+the evaluation's knobs (``lam = 10``, ``ddim`` weighting; the check is in its docstring): the optimiser may trade
+the pace for energy and overlap about as much as it keeps it. Without a pace,
+:class:`~dpa_guidance.guidance.ControlEnergyGuidance` is the paper's objective as it stands. :func:`power_profile`
+gives the one-parameter family ``tau(u) = u^a`` of profiles that cross one half at ``u = 2^(-1/a)`` (``a = 1``:
+linear).
 """
 
 from __future__ import annotations
@@ -35,17 +49,21 @@ from typing import Any
 import torch
 from diffusers.configuration_utils import register_to_config
 
-from .guidance import DEFAULT_ENERGY_WEIGHTING, ScheduleGuidance
+from .guidance import DEFAULT_ENERGY_WEIGHTING, ControlEnergyGuidance, ScheduleGuidance
 from .sampling import LongRangeSampler
 from .schedules import CALIBRATED_SCHEDULE, cosine_schedule, knot_schedule, linear_schedule, piecewise_linear
 from .stitching import DEFAULT_BLEND_WINDOW
+from .timeline import resolve_positions
 
 __all__ = [
     "CALIBRATION_FORMAT",
+    "DEFAULT_PACE_PRIOR_WEIGHT",
     "DEFAULT_PROFILE",
+    "PACE_INIT",
     "MIN_RESPONSE_SPAN",
     "PROFILES",
     "Profile",
+    "CalibratedControlEnergyGuidance",
     "CalibratedGuidance",
     "CalibratedSchedule",
     "Calibration",
@@ -58,6 +76,7 @@ __all__ = [
     "measure_response",
     "parse_profile",
     "perceived_progress",
+    "power_profile",
     "profile_at",
     "progress_profile",
     "response_at",
@@ -84,6 +103,18 @@ MIN_RESPONSE_SPAN = 0.1
 apart: no pace can be calibrated for it."""
 CALIBRATION_FORMAT = "dpa-guidance/calibration"
 CALIBRATION_VERSION = 1
+DEFAULT_PACE_PRIOR_WEIGHT = 2.5
+"""`CalibratedControlEnergyGuidance`'s prior weight: about the median curvature of J per interior segment.
+
+The check that chose it: the shipped EDGE model, everyday -> dance, 2 sequences, 50 DDIM steps at the evaluation's
+knobs (``lam = 10``, ``ddim`` weighting, crossfade), gives J's diagonal ``Q_kk`` (J = w^T Q w + ...) at 1.2 .. 11.6
+over the steps, median 2.4. At 2.5 the prior and J pull about equally at the typical step: J dominates the first,
+noisiest steps (Q_kk ~ 10), the prior the last ones (Q_kk ~ 1.2), where the content is settled and only the pace is
+left to keep. The knob is ``prior_weight`` (`dpa_edge.methods.MDPAOptions`)."""
+PACE_INIT = "reference"
+"""`CalibratedControlEnergyGuidance`'s initial weights: the calibrated weights of the requested profile."""
+POWER_PROFILE_POINTS = 33
+"""Knots of `power_profile` (linear between them: within 0.01 of ``u^a`` for the exponents of the scorecard)."""
 _NUMBER = r"-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?"
 _NUMBER_LIST = re.compile(rf"\[\s*({_NUMBER}(?:,\s*{_NUMBER})*)\s*\]")
 """A JSON list of numbers, which `Calibration.save` writes on one line."""
@@ -121,6 +152,23 @@ def check_profile(values: Sequence[float]) -> tuple[float, ...]:
         raise ValueError(f"a progress profile must be non-decreasing, but value {i} ({tau[i]}) is below value "
                          f"{i - 1} ({tau[i - 1]}) in {list(tau)}.")
     return tau
+
+
+def power_profile(exponent: float, points: int = POWER_PROFILE_POINTS) -> tuple[float, ...]:
+    """The profile ``tau(u) = u^a`` at `points` evenly spaced positions: it crosses 1/2 at ``u = 2^(-1/a)``.
+
+    ``a < 1`` reaches the target's half early (a fast pace), ``a > 1`` late; ``a = 1`` is ``"linear"``.
+
+    Raises:
+        ValueError: an exponent that is not a finite number > 0, or fewer than 2 points.
+    """
+    a = float(exponent)
+    if not (math.isfinite(a) and a > 0):
+        raise ValueError(f"a power profile's exponent must be a finite number > 0, got {exponent!r}.")
+    if int(points) < 2:
+        raise ValueError(f"a power profile needs at least 2 points, got {points}.")
+    n = int(points) - 1
+    return check_profile([0.0] + [(i / n) ** a for i in range(1, n)] + [1.0])
 
 
 def parse_profile(text: str) -> str | tuple[float, ...]:
@@ -558,6 +606,110 @@ class CalibratedGuidance(ScheduleGuidance):
     def pace(self) -> CalibratedSchedule:
         """The schedule it runs."""
         return self._schedule
+
+
+class CalibratedControlEnergyGuidance(ControlEnergyGuidance):
+    """M-DPA at a requested pace: the paper's objective plus a prior toward the calibrated weights (module docstring).
+
+    Per step it solves ``min_w J(w) + prior_weight * sum_k (w_k - w_ref_k)^2`` with the configured solver
+    (``"exact"``: the box QP, exactly; ``"adam"``: the paper's steps), where ``w_ref_k = r^-1(tau(u_k))`` is the
+    calibrated schedule of the profile at the segments' positions (along a timeline: per interval, as the
+    schedules run). With ``init = "reference"`` (`PACE_INIT`, the default) the solver starts from ``w_ref`` and the
+    exact solver's trust region is ``|w - w_ref| <= trust_region``; the other inits of
+    :class:`~dpa_guidance.guidance.ControlEnergyGuidance` are accepted too. The configuration holds the response
+    and the profile (``reference_schedule = "calibrated"``), so the guider saves, loads and copies (``new``).
+
+    Args:
+        response_weights: (G,) the calibration grid, from 0 to 1.
+        response_progress: (G,) the pair's perceived progress (`Calibration.progress`).
+        profile: the requested progress profile (a name of `PROFILES` or values).
+        prior_weight: the prior's weight (default `DEFAULT_PACE_PRIOR_WEIGHT`; 0: the trust region alone keeps
+            the pace).
+        init: ``"reference"`` (default) or an init of ControlEnergyGuidance.
+        reference_schedule: always ``"calibrated"`` (kept so that the configuration names the reference).
+        guidance_scale, lam, energy_weight, energy_weighting, solver, trust_region, warm_start, bounds,
+            root_alignment, pin_weight, adam_steps, adam_lr, start, stop, enabled, mixing, stitching, blend_window,
+            junction_weight, junction_order: as in :class:`~dpa_guidance.guidance.ControlEnergyGuidance`.
+    """
+
+    @register_to_config
+    def __init__(
+        self,
+        response_weights: Sequence[float] = (0.0, 1.0),
+        response_progress: Sequence[float] = (0.0, 1.0),
+        profile: str | Sequence[float] = DEFAULT_PROFILE,
+        guidance_scale: float | str = 2.0,
+        lam: float = 1.0,
+        energy_weight: float = 1.0,
+        energy_weighting: str = DEFAULT_ENERGY_WEIGHTING,
+        solver: str = "exact",
+        trust_region: float | None = 0.2,
+        init: str = PACE_INIT,
+        warm_start: bool = False,
+        bounds: tuple[float, float] = (0.0, 1.0),
+        reference_schedule: str = CALIBRATED_SCHEDULE,
+        root_alignment: str = "cost",
+        pin_weight: float | None = None,
+        prior_weight: float = DEFAULT_PACE_PRIOR_WEIGHT,
+        adam_steps: int = 20,
+        adam_lr: float = 0.01,
+        start: float = 0.0,
+        stop: float = 1.0,
+        enabled: bool = True,
+        mixing: str = "cfg",
+        stitching: str = "copy",
+        blend_window: str = DEFAULT_BLEND_WINDOW,
+        junction_weight: float = 0.0,
+        junction_order: int = 1,
+    ):
+        if reference_schedule != CALIBRATED_SCHEDULE:
+            raise ValueError(f"a CalibratedControlEnergyGuidance's reference is the {CALIBRATED_SCHEDULE!r} schedule, "
+                             f"got {reference_schedule!r}: use ControlEnergyGuidance for a named reference.")
+        pace = CalibratedSchedule(tuple(response_weights), tuple(response_progress),
+                                  profile if isinstance(profile, str) else tuple(profile))
+        super().__init__(guidance_scale=guidance_scale, lam=lam, energy_weight=energy_weight,
+                         energy_weighting=energy_weighting, solver=solver, trust_region=trust_region,
+                         init="ramp" if init == PACE_INIT else init, warm_start=warm_start, bounds=bounds,
+                         reference_schedule="linear", root_alignment=root_alignment, pin_weight=pin_weight,
+                         prior_weight=prior_weight, adam_steps=adam_steps, adam_lr=adam_lr, start=start, stop=stop,
+                         enabled=enabled, mixing=mixing, stitching=stitching, blend_window=blend_window,
+                         junction_weight=junction_weight, junction_order=junction_order)
+        self._pace = pace
+        self.register_to_config(reference_schedule=CALIBRATED_SCHEDULE, init=init,
+                                response_weights=list(pace.weights), response_progress=list(pace.progress),
+                                profile=pace.profile if isinstance(pace.profile, str) else list(pace.profile))
+
+    @classmethod
+    def from_schedule(cls, pace: CalibratedSchedule, **options: Any) -> CalibratedControlEnergyGuidance:
+        """The guider of a `CalibratedSchedule`; `options` are the other arguments (lam, prior_weight, solver, ...)."""
+        return cls(response_weights=pace.weights, response_progress=pace.progress, profile=pace.profile, **options)
+
+    @property
+    def pace(self) -> CalibratedSchedule:
+        """The calibrated schedule of the requested profile: the prior's reference."""
+        return self._pace
+
+    def reference_weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None,
+                          positions: torch.Tensor | None = None, **like) -> torch.Tensor:
+        """``w_ref`` (K,) at the segments' positions (default: per interval of ``pins``)."""
+        u = resolve_positions(pins, num_segments, positions, dtype=torch.float64)
+        return self._pace(u).to(**like)
+
+    def _problem_options(self, pins, num_segments, positions) -> dict:
+        """Soft pins and the prior toward the calibrated weights."""
+        w_ref = None
+        if self.config.prior_weight > 0:
+            w_ref = self.reference_weights(num_segments, pins=pins, positions=positions)
+        return {"pin_weight": self.config.pin_weight, "prior_weight": self.config.prior_weight, "w_ref": w_ref}
+
+    def init_weights(self, batch_size: int, num_segments: int, generator=None, *,
+                     pins: Mapping[int, float] | None = None, positions: torch.Tensor | None = None,
+                     **like) -> torch.Tensor:
+        """``w_ref`` as (B, K) for ``init = "reference"``, else ControlEnergyGuidance's init."""
+        if self.config.init != PACE_INIT:
+            return super().init_weights(batch_size, num_segments, generator, pins=pins, positions=positions, **like)
+        return self.reference_weights(num_segments, pins=pins, positions=positions, **like).expand(
+            batch_size, num_segments).clone()
 
 
 # ---------------------------------------------------------------------------------------------- measuring

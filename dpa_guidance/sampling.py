@@ -39,6 +39,7 @@ import torch
 from tqdm.auto import tqdm, trange
 
 from .conversions import StepLevels, from_x0, is_stochastic, resolve_prediction_type, scheduler_levels, to_x0
+from .energy import _to_device
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, finish_known, impose_known
 from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, overlap_add, stitch_overlaps, stitch_overlaps_
@@ -338,7 +339,7 @@ class LongRangeSampler:
                 window = window_conditions(conds, start, size)
                 result = self._denoise(x, window, guidance, N, eta, generator, known=known,
                                        positions=None if size == K else positions[start:start + size],
-                                       levels=levels)
+                                       levels=levels, assemble=False)
                 for j in range(commit):
                     yield StreamedSegment(start + j, result.segments[:, j].clone(), result.weights[:, :, j].clone())
                     bar.update()
@@ -346,8 +347,8 @@ class LongRangeSampler:
                 start += commit
 
     def _denoise(self, x, conds: SegmentConditions, guidance, num_inference_steps, eta, generator, known=None,
-                 positions=None, callback=None, progress=False, levels: Sequence[StepLevels] | None = None
-                 ) -> SampleResult:
+                 positions=None, callback=None, progress=False, levels: Sequence[StepLevels] | None = None,
+                 assemble: bool = True) -> SampleResult:
         """The reverse process from the stitched initial state x (B, K, L, *F); arguments checked by the caller.
 
         Per step: one gather of the model's inputs, the model call, the guidance's mix (its records from what the
@@ -395,7 +396,8 @@ class LongRangeSampler:
                 denoised = to_x0(prediction, problem.x_t, self.prediction_type, level.level)
                 callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights})
         finite.finish(timesteps)
-        return SampleResult(segments=x, sequence=assemble_segments(x, self.overlap), **stack_records(records))
+        sequence = assemble_segments(x, self.overlap) if assemble else x.new_empty(0)  # a window's is not needed
+        return SampleResult(segments=x, sequence=sequence, **stack_records(records))
 
     def _denoised(self, prediction: torch.Tensor, x_t: torch.Tensor, level) -> torch.Tensor:
         """The prediction whose x0 estimate went through `denoised_fn` (x0 models: the prediction itself)."""
@@ -612,4 +614,5 @@ def _feature_shape(feature_dim, latents: torch.Tensor | None = None) -> tuple[in
 def _randn(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
     """Standard normal noise drawn on the generator's device, moved to ``like``'s device and dtype."""
     gen_device = generator.device if generator is not None else like.device
-    return torch.randn(shape, generator=generator, device=gen_device, dtype=like.dtype).to(like.device)
+    noise = torch.randn(shape, generator=generator, device=gen_device, dtype=like.dtype)
+    return _to_device(noise, like.device)  # from a host generator: a copy that does not wait for the device

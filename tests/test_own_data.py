@@ -445,3 +445,38 @@ def test_a_resumed_run_must_read_the_same_data(own_data, tmp_path, capsys):
     assert code == 2 and "cannot resume: the checkpoint was trained on classes ['break', 'everyday', 'pop']" in err
     code, stdout, err = run_cli(capsys, "train", *TINY_PAPER, "--steps", "2", "--resume", *data)
     assert code == 0 and "completed at step 2" in stdout, err
+
+
+def test_the_gpu_smoke_test_runs_on_a_cpu_and_records_each_runs_figures(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_smoke.py"
+    out, work = tmp_path / "smoke.json", tmp_path / "work"
+    # fp16 (a GPU's) and 3 processes (not a divisor of the batch of 4) are skipped: one run trains
+    command = [sys.executable, str(script), "--cpu", "--tiny", "--steps", "2", "--batch-size", "4", "--threads", "1",
+               "--precision", "bf16", "fp16", "--processes", "1", "3", "--out", str(out), "--keep", str(work)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads(out.read_text())
+    assert (report["device"], report["gpus"], report["steps"], report["batch_size"]) == ("cpu", 0, 2, 4)
+    runs = {(r["precision"], r["processes"]): r for r in report["runs"]}
+    assert set(runs) == {("bf16", 1), ("fp16", 1), ("bf16", 3), ("fp16", 3)}
+    run = runs["bf16", 1]
+    assert (run["status"], run["device"], run["launcher"], run["steps"], run["timed_steps"]) == ("ok", "cpu", "python",
+                                                                                                2, 1)  # fmt: skip
+    assert run["seconds_per_step"] > 0 and run["startup_s"] > 0 and run["peak_rss_mb"] > 0
+    assert run["peak_gpu_mb"] is None and run["loss_finite"] and np.isfinite(run["last_loss"])
+    assert run["train_windows"] >= 4  # the synthetic data holds a full batch
+    # the checkpoint: model, EMA and Adan's four tensors, float32: 24 bytes per parameter, plus a little
+    assert 24 * run["parameters"] <= run["checkpoint_bytes"] <= 24 * run["parameters"] * 1.1 + 300_000
+    assert 4 * run["parameters"] <= run["model_bytes"] <= 4 * run["parameters"] + 300_000
+    training = json.loads((work / "runs" / "bf16_1p" / "model" / "training.json").read_text())
+    assert training["mixed_precision"] == "bf16" and training["steps"] == 2 and training["config"]["window"] == 150
+    assert "4 motion files read, 4 skipped" in done.stdout and "shape.npz x4" in done.stdout  # its AMASS folder
+    assert runs["fp16", 1]["status"] == "skipped" and "fp16 needs a GPU" in runs["fp16", 1]["note"]
+    assert runs["bf16", 3]["status"] == "skipped" and "does not divide into 3 processes" in runs["bf16", 3]["note"]
+    assert "s/step" in done.stdout and "skipped: fp16 needs a GPU" in done.stdout  # the table and its notes

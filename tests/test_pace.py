@@ -20,7 +20,9 @@ from diffusers import DDIMScheduler
 
 from dpa_guidance import CalibratedGuidance, Calibration, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.pace import (
+    DEFAULT_PACE_PRIOR_WEIGHT,
     PROFILES,
+    CalibratedControlEnergyGuidance,
     CalibratedSchedule,
     check_profile,
     inverse_response,
@@ -28,6 +30,8 @@ from dpa_guidance.pace import (
     measure_response,
     parse_profile,
     perceived_progress,
+    power_profile,
+    profile_at,
     progress_profile,
     response_at,
     sample_fixed_weights,
@@ -296,3 +300,76 @@ def test_a_file_that_is_not_json_or_missing_is_refused(tmp_path):
         Calibration.load(path)
     with pytest.raises(FileNotFoundError, match="no calibration file"):
         Calibration.load(tmp_path / "missing.json")
+
+
+# ------------------------------------------------------------------------------------ M-DPA at a pace
+
+
+class _Recorder(CalibratedControlEnergyGuidance):
+    """The guider, keeping every step's problem and chosen weights (to check them against the objective)."""
+
+    def choose_weights(self, problem, **kwargs):
+        w, info = super().choose_weights(problem, **kwargs)
+        self.__dict__.setdefault("steps", []).append((problem, w))
+        return w, info
+
+
+def _paced_run(scheduler, analytic, pace, **options):
+    sampler = LongRangeSampler(analytic.model, scheduler, segment_length=LENGTH, overlap=4)
+    guidance = _Recorder.from_schedule(pace, guidance_scale=1.0, lam=10.0, stitching="crossfade", **options)
+    result = sampler.sample(batch_size=4, num_segments=5, guidance=guidance, num_inference_steps=8, progress=False,
+                            generator=torch.Generator().manual_seed(0), **conditions())  # fmt: skip
+    return guidance, result
+
+
+def test_mdpa_at_a_pace_solves_the_objective_with_the_prior_around_the_calibrated_weights(scheduler, analytic):
+    grid = tuple(i / 40 for i in range(41))
+    pace = Calibration(grid, {PAIR: analytic.response(grid).tolist()}).schedule(*PAIR, power_profile(1.5))
+    reference = pace(torch.linspace(0, 1, 5, dtype=torch.float64))
+    guidance, result = _paced_run(scheduler, analytic, pace)
+    assert guidance.config.prior_weight == DEFAULT_PACE_PRIOR_WEIGHT and guidance.config.init == "reference"
+    for problem, w in guidance.steps:
+        w = w.to(torch.float64)
+        torch.testing.assert_close(problem.w_ref.to(torch.float64).expand_as(w), reference.expand_as(w))
+        assert ((w - reference).abs() <= 0.2 + 1e-9).all()  # the trust region is centred on the requested pace
+        at_reference = problem.objective(reference.expand_as(w).to(problem.p0.dtype))
+        assert (problem.objective(w.to(problem.p0.dtype)) <= at_reference + 1e-9).all()  # exact: no worse than it
+    moved = max(float((w.to(torch.float64) - reference).abs().max()) for _, w in guidance.steps)
+    assert moved > 0.01  # the objective does trade some of the pace away
+    stiff, _ = _paced_run(scheduler, analytic, pace, prior_weight=1e6)  # an overwhelming prior: the pace itself
+    for _, w in stiff.steps:
+        torch.testing.assert_close(w.to(torch.float64), reference.expand_as(w), atol=1e-4, rtol=0)
+    adam, _ = _paced_run(scheduler, analytic, pace, solver="adam", prior_weight=1e6)
+    assert all(((w.to(torch.float64) - reference).abs() < 0.02).all() for _, w in adam.steps)
+
+
+def test_mdpa_at_a_pace_saves_loads_and_copies_its_pace(tmp_path):
+    calibration = Calibration(GRID, {PAIR: [0, 0, 0.01, 0.02, 0.05, 0.2, 0.5, 0.8, 0.9, 0.95, 0.96]})
+    pace = calibration.schedule(*PAIR, "ease-in-out")
+    guider = CalibratedControlEnergyGuidance.from_schedule(pace, lam=10.0, prior_weight=3.0, stitching="crossfade")
+    guider.save_pretrained(tmp_path)
+    loaded = CalibratedControlEnergyGuidance.from_pretrained(tmp_path)
+    copied = guider.new(prior_weight=0.5)
+    for other in (loaded, copied):
+        assert other.pace == pace and other.config.reference_schedule == "calibrated"
+        torch.testing.assert_close(other.init_weights(2, 7, dtype=torch.float64), pace(torch.linspace(
+            0, 1, 7, dtype=torch.float64)).expand(2, 7))  # fmt: skip
+    assert (loaded.config.prior_weight, copied.config.prior_weight, loaded.config.lam) == (3.0, 0.5, 10.0)
+    ramp = guider.new(init="ramp")  # another init: ControlEnergyGuidance's, the prior still the pace's
+    torch.testing.assert_close(ramp.init_weights(1, 5, dtype=torch.float64), torch.linspace(0, 1, 5)[None].double())
+    with pytest.raises(ValueError, match="reference is the 'calibrated' schedule, got 'sine'"):
+        CalibratedControlEnergyGuidance(reference_schedule="sine")
+    with pytest.raises(ValueError, match="`init` must be one of"):
+        CalibratedControlEnergyGuidance(init="middle")
+
+
+def test_power_profiles_cross_one_half_where_they_say():
+    for a in (0.5, 1.0, 2.0):
+        profile = power_profile(a)
+        u = torch.tensor([2 ** (-1 / a)], dtype=torch.float64)
+        assert profile[0] == 0.0 and profile[-1] == 1.0
+        assert float(profile_at(profile, u)) == pytest.approx(0.5, abs=0.01)
+    assert power_profile(1.0, 5) == pytest.approx((0.0, 0.25, 0.5, 0.75, 1.0))
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="exponent must be a finite number > 0"):
+            power_profile(bad)

@@ -217,3 +217,69 @@ def test_bad_inputs_are_refused():
         ControlEnergyGuidance(lam=-1.0)
     with pytest.raises(ValueError, match=r"NaN or inf at step \d+"):
         run(LongRangeSampler(nan_model, sched, segment_length=L, overlap=OV), None)
+
+
+@pytest.mark.parametrize("length", [12, 13])
+def test_in_place_stitching_equals_the_overlap_add_bit_for_bit(length):
+    from dpa_guidance.stitching import BLEND_WINDOWS, STITCHINGS, overlap_add, split_segments, stitch_overlaps_
+
+    for overlap in range(length):  # o <= L / 2 takes the two-segment path, wider overlaps the general one
+        for stitching in STITCHINGS:
+            for window in BLEND_WINDOWS:
+                x = torch.randn(2, 5, length, 3, generator=torch.Generator().manual_seed(overlap))
+                expected = x if overlap == 0 else split_segments(overlap_add(x, overlap, stitching, window),
+                                                                 length, overlap)
+                assert torch.equal(stitch_overlaps_(x.clone(), overlap, stitching, window), expected)
+
+
+def test_the_sampler_leaves_the_callers_latents_alone():
+    sched = scheduler()
+    sampler = LongRangeSampler(gaussian_model(sched, L, D), sched, segment_length=L, overlap=OV)
+    latents = torch.randn(2, 4, L, D, generator=torch.Generator().manual_seed(5))  # overlaps disagree
+    kept = latents.clone()
+    run(sampler, ScheduleGuidance("sine", stitching="crossfade"), latents=latents)
+    assert torch.equal(latents, kept)
+
+
+def test_records_are_those_of_the_direct_formulas():
+    sched = scheduler()
+    model = gaussian_model(sched, L, D)
+    seen = []
+    sampler = LongRangeSampler(model, sched, segment_length=L, overlap=OV, root_channels=(0,))
+    for guidance in (ScheduleGuidance("sine"), ControlEnergyGuidance(), ControlEnergyGuidance(solver="adam")):
+        original = guidance.mix
+
+        def mix(*args, _original=original, **kwargs):
+            prediction, problem, record = _original(*args, **kwargs)
+            seen.append((problem, record))
+            return prediction, problem, record
+
+        guidance.mix = mix
+        run(sampler, guidance, steps=4, eta=1.0)
+    for problem, record in seen:  # the sampler's records (Grams or one pass over P) against term-by-term ones
+        w = record.weights
+        torch.testing.assert_close(record.energy, problem.energy(w).double().clamp_min(0), rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(record.overlap_cost, problem.overlap_cost(w).double().clamp_min(0), rtol=1e-4,
+                                   atol=1e-6)
+        torch.testing.assert_close(record.objective, problem.objective(w).double(), rtol=1e-4, atol=1e-6)
+
+
+def test_a_nan_is_reported_with_its_step_when_checked_at_once_or_at_the_end():
+    from dpa_guidance.sampling import _FiniteCheck
+
+    timesteps = torch.tensor([900, 500, 100])
+    for device in ("cpu", "meta"):  # "meta": any non-CPU device, whose verdicts wait for the end of the run
+        check = _FiniteCheck(torch.device(device))
+        check.check(torch.ones(2, 3), 0, timesteps[0])
+        bad = torch.ones(2, 3)
+        bad[1, 2] = float("inf")
+        if check.eager:
+            with pytest.raises(ValueError, match=r"NaN or inf at step 1 \(timestep 500\)"):
+                check.check(bad, 1, timesteps[1])
+            continue
+        check.check(bad, 1, timesteps[1])  # no host read here
+        check.check(torch.full((2, 3), float("nan")), 2, timesteps[2])
+        with pytest.raises(ValueError, match=r"NaN or inf at step 1 \(timestep 500\)"):
+            check.finish(timesteps)
+    huge = torch.full((4,), 3e38)  # the sum overflows, the values are finite: not refused
+    _FiniteCheck(torch.device("cpu")).check(huge, 0, timesteps[0])

@@ -160,3 +160,21 @@ def test_solvers_refuse_bad_settings():
         solve_exact(p, init=torch.zeros(5))
     with pytest.raises(ValueError, match="lr"):
         solve_adam(p, lr=0.0)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"pin_weight": 2.0, "prior_weight": 0.3}, {"junction_weight": 0.5}])
+def test_adam_is_torchs_adam_on_the_objective_by_autograd(kwargs):
+    p = problem(seed=4, K=6, ptype="v_prediction", **kwargs)  # float64 tensors: the two differ by rounding only
+    w0 = torch.linspace(0, 1, 6, dtype=torch.float64).expand(3, 6).clone()
+    hard = ~p.free_mask()
+    w = w0.clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([w], lr=0.02)
+    for _ in range(15):  # the paper's loop, written out with torch's Adam
+        optimizer.zero_grad()
+        p.objective(w).sum().backward()
+        w.grad[:, hard] = 0
+        optimizer.step()
+        with torch.no_grad():
+            w.clamp_(0, 1)
+            w[:, hard] = w0[:, hard]
+    torch.testing.assert_close(solve_adam(p, steps=15, lr=0.02), w.detach(), rtol=0, atol=1e-9)

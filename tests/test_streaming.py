@@ -132,3 +132,28 @@ def test_bad_stream_arguments_are_refused():
         stream(sampler, K=1)
     with pytest.raises(TypeError, match="guidance"):
         sampler.stream(SRC, TGT, NULL, num_segments=4, guidance="mdpa")  # refused at the call, not at first use
+
+
+def test_the_default_commit_keeps_one_segment_of_look_ahead():
+    from dpa_guidance.sampling import default_commit
+
+    assert [default_commit(w) for w in (2, 3, 4, 8)] == [1, 2, 3, 7]
+    calls = {}
+    for C in (None, 2, 1):
+        sampler = make_sampler()
+        segments = list(sampler.stream(SRC, TGT, NULL, num_segments=7, window_segments=3, commit_segments=C,
+                                       feature_dim=D, num_inference_steps=2, generator=torch.Generator().manual_seed(0),
+                                       progress=False))
+        assert [s.index for s in segments] == list(range(7))
+        calls[C] = sampler.model_fn.calls
+    assert calls[None] == calls[2] == 2 * 3  # windows at segments 0, 2 and 4 (the last commits 4, 5, 6)
+    assert calls[1] == 2 * 5  # windows at 0, 1, 2, 3, 4: every segment but the last two denoised 3 times
+
+
+def test_a_smaller_commit_is_the_same_stream_only_where_the_windows_agree():
+    first = stream(make_sampler(), K=7, W=3, C=2)
+    again = stream(make_sampler(), K=7, W=3, C=2)
+    other = stream(make_sampler(), K=7, W=3, C=1)
+    assert all(torch.equal(a.segment, b.segment) for a, b in zip(first, again))
+    assert torch.equal(first[0].segment, other[0].segment)  # the same first window, whatever C commits
+    assert not torch.equal(first[2].segment, other[2].segment)  # segment 2: a new window with C = 1

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 from accelerate import PartialState
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
     from dpa_edge.evaluate import CompareConfig
 
-__all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "check_inputs", "generate", "make_sampler",
+__all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "GuidanceOf", "check_inputs", "generate", "make_sampler",
            "pair_conditions", "process_state"]
 
 NOISE_SEED_OFFSET = 10_000_019
@@ -65,6 +65,8 @@ def _latents(ids: Sequence[int], seed: int, shape: tuple[int, ...]) -> torch.Ten
 
 Conditions = Callable[[list[int], tuple[str, str]], dict]
 """``(sequence ids, pair) -> sample() keyword arguments`` replacing source/target (a timeline, known frames)."""
+GuidanceOf = Callable[[tuple[str, str]], Any]
+"""``pair -> guider``: a guider per transition pair (`generate`'s ``guidance_of``)."""
 
 
 def pair_conditions(setup: Generation, pair: tuple[str, str]) -> dict:
@@ -94,16 +96,21 @@ def _generate_chunk(setup: Generation, guidance, pair: tuple[str, str], ids: lis
 
 
 def generate(setup: Generation, method: str, jobs: list[tuple[int, tuple[str, str]]],
-              conditions: Conditions | None = None) -> list[dict]:
-    """Every sequence of `jobs` ((id, pair) pairs) under `method`, sharded over processes, sorted by id."""
-    guidance = make_guidance(method, setup.config.guidance_scale, setup.config.mdpa, setup.config.stitching)
+              conditions: Conditions | None = None, guidance_of: GuidanceOf | None = None) -> list[dict]:
+    """Every sequence of `jobs` ((id, pair) pairs) under `method`, sharded over processes, sorted by id.
+
+    `guidance_of` gives each pair its own guider instead (the paced rows: the pair's calibrated pace).
+    """
+    guidance = None if guidance_of is not None else make_guidance(method, setup.config.guidance_scale,
+                                                                  setup.config.mdpa, setup.config.stitching)
     state = process_state()
     local: list[dict] = []
     with state.split_between_processes(jobs) as mine, torch.no_grad():
         for pair in dict.fromkeys(p for _, p in mine):
             ids = [i for i, p in mine if p == pair]
+            pair_guidance = guidance if guidance_of is None else guidance_of(pair)
             for start in range(0, len(ids), setup.config.batch_size):
-                local += _generate_chunk(setup, guidance, pair, ids[start : start + setup.config.batch_size],
+                local += _generate_chunk(setup, pair_guidance, pair, ids[start : start + setup.config.batch_size],
                                          conditions)
     return sorted(gather_object(local), key=lambda record: record["id"])
 

@@ -47,7 +47,8 @@ from dpa_guidance import slice_windows
 if TYPE_CHECKING:
     from dpa_edge.evaluate import CompareConfig
 
-__all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "feature_fps", "ground_truth", "pose", "score_method"]
+__all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "feature_fps", "ground_truth", "pose", "record_clips",
+           "score_method", "window_features"]
 
 def feature_fps(config: CompareConfig) -> float:
     """The kinetic features' frame rate: the data's, or the references' 60."""
@@ -223,6 +224,25 @@ def ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfig
         out["all_features"] = _features(positions, config)[:2]
         row.update(_share_matched_scores(second_features, row["clip_classes"], out, config))
     return out
+
+
+def record_clips(records: list[dict], normalizer: MinMaxNormalizer | None, segment_length: int,
+                 num_clips: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(positions (S, T, J, 3), clips (N, L, J, 3))`` of generated records, Z-up, as `score_method` decodes them.
+
+    The clips are the sequences re-sliced with stride L/2, the first `num_clips` kept (None: all).
+    """
+    features = torch.from_numpy(np.stack([r["sequence"] for r in records]))
+    if normalizer is not None:
+        features = normalizer.unnormalize(features)
+    positions = features_to_positions(features)
+    clips = slice_windows(positions, segment_length, segment_length // 2).flatten(0, 1)
+    return positions, clips if num_clips is None else clips[:num_clips]
+
+
+def window_features(windows: WindowSet, config: CompareConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The kinetic and geometric features of every data window (the pool of the share-matched draws)."""
+    return _features(window_positions(windows).numpy(), config)[:2]
 
 
 def pose(positions: np.ndarray) -> np.ndarray:

@@ -33,6 +33,12 @@ on (`dpa_edge.data.load_model_windows`: the folders its ``training.json`` record
 Generation (`dpa_edge.eval_generation`) shards the sequences over `accelerate` processes; the main process
 gathers, scores (`dpa_edge.eval_scoring`) and writes. Two optional rows, M-DPA through a timeline of classes and
 M-DPA continuing real clips: `dpa_edge.eval_rows`.
+
+The scorecard at a chosen pace (``--paced``, `CompareConfig.paces`; `dpa_edge.pace_eval`): beside the rows above
+(the paper's Table 1 protocol, unchanged), every method family set to each pace (``fast``, ``medium``, ``slow``:
+crossing at 1/3, 1/2, 2/3) by its own knob, chosen on tuning seeds, then scored on the rows' seeds with
+share-matched FIDs, seam scores and foot sliding: the JSON's ``paced`` and ``paced_config``. It needs the model
+folder's calibration (``dpa-motion calibrate``) and the fine instrument (the pace's).
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ from pathlib import Path
 import torch
 
 from dpa_edge import metrics
+from dpa_edge.calibration import calibration_path, load_calibration
 from dpa_edge.checks import check_choice
 from dpa_edge.classifier import (
     DEFAULT_CLASSIFIER_DIR,
@@ -79,6 +86,15 @@ from dpa_edge.methods import (
 )
 from dpa_edge.model import DanceDecoder
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
+from dpa_edge.pace_eval import (
+    DEFAULT_EXPONENTS,
+    PACES,
+    PacedContext,
+    check_calibration_pairs,
+    check_exponents,
+    check_paces,
+    run_paced,
+)
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read them from here
     GRADUAL_FRACTION,
@@ -94,17 +110,26 @@ from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read th
     transition_pairs,
     velocity_jumps,
 )
-from dpa_edge.report import format_table, plot_figures, plot_seams, write_json
+from dpa_edge.report import (
+    format_paced_table,
+    format_table,
+    plot_figures,
+    plot_pace_frontier,
+    plot_seams,
+    write_json,
+)
 from dpa_edge.representation import FPS, MinMaxNormalizer
 from dpa_edge.sampling import DEFAULT_STITCHING, null_condition
 from dpa_guidance.energy import STITCHINGS, check_stitching
+from dpa_guidance.pace import Calibration
 
 __all__ = [  # with names re-exported for the benchmarks and tests
     "DEFAULT_CLASSIFIER_DIR", "DEFAULT_FINE_CLASSIFIER_DIR", "DEFAULT_MDPA", "DIAGNOSTIC_METHODS", "EXTRA_ROWS",
     "FRAME_TIMES", "METHODS", "CompareConfig", "CompareInputs", "Instrument", "MDPAOptions", "build_parser",
     "check_compare_classes", "classifier_folders", "clip_classes", "model_instrument", "prepare",
     "compare", "continuation_clips", "ground_truth_draws", "gradualness", "load_classifier", "main", "make_guidance",
-    "make_sampler", "null_condition", "parse_timeline_arg", "plot_figures", "process_state", "protocol_counts",
+    "make_sampler", "null_condition", "paced_calibration", "parse_timeline_arg", "plot_figures", "process_state",
+    "protocol_counts",
     "seam_frames", "seam_metrics", "share_matched_draw", "timeline_waypoints", "transition_pairs", "velocity_jumps",
     "waypoint_recognition", "write_json",
 ]
@@ -148,6 +173,9 @@ class CompareConfig:
         stitching: how every method's mixed predictions agree on the overlaps (`dpa_guidance.stitching`):
             ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
             segment k's tail overwrites k+1's head; `benchmarks/diagnostics/results/compare_average_stitching.md`).
+        paces: the scorecard's paces (names of `dpa_edge.pace_eval.PACES`); None (default): no scorecard.
+        pace_grid: the warp exponents the continuous knobs are tuned over (`dpa_edge.pace_eval.DEFAULT_EXPONENTS`).
+        pace_tuning_sequences: tuning sequences per knob value (None: 2 per transition pair).
     """
 
     num_clips: int = 1000
@@ -173,6 +201,9 @@ class CompareConfig:
     hold_target: int = 1
     share_matched: bool = False
     stitching: str = DEFAULT_STITCHING
+    paces: tuple[str, ...] | None = None
+    pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
+    pace_tuning_sequences: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -197,14 +228,25 @@ class CompareConfig:
             timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
         elif self.timeline_segments is not None:
             raise ValueError("`timeline_segments` needs `timeline` (the class names of the waypoints)")
+        if self.paces is not None:
+            object.__setattr__(self, "paces", check_paces(self.paces))
+            object.__setattr__(self, "pace_grid", check_exponents(self.pace_grid))
+            if self.hold_target > 1:
+                raise ValueError("`paces` (the scorecard) cannot be combined with `hold_target` > 1")
+            if self.pace_tuning_sequences is not None and int(self.pace_tuning_sequences) < 1:
+                raise ValueError(f"`pace_tuning_sequences` must be >= 1, got {self.pace_tuning_sequences}")
 
 
 def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict,
               fine_classifier: MotionClassifier | None = None) -> dict:
     """The JSON's ``config``: every protocol setting, stated."""
     length = model.config.seq_len
+    settings = asdict(config)
+    if config.paces is None:  # no scorecard: the record of a comparison without one, as it was
+        for key in ("paces", "pace_grid", "pace_tuning_sequences"):
+            settings.pop(key)
     return {
-        **asdict(config), "mdpa": config.mdpa.as_dict(),
+        **settings, "mdpa": config.mdpa.as_dict(),
         "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
         "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
         "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
@@ -226,7 +268,8 @@ def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: t
 
 def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,
             classifier: MotionClassifier, config: CompareConfig | None = None,
-            fine_classifier: MotionClassifier | None = None) -> dict:
+            fine_classifier: MotionClassifier | None = None, calibration: Calibration | None = None,
+            say: Callable[[str], None] | None = None) -> dict:
     """Run the protocol (module docstring) for every method of ``config.methods``; scored on the main process.
 
     Args:
@@ -240,14 +283,30 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
             with them (`load_classifier` with ``frames``); its scores and gradualness go under each row's
             ``fine``. A 30-frame window averages a whole segment, so a hard switch rises over about as many
             frames as a ramp (`benchmarks/diagnostics/results/gradualness_instrument.md`).
+        calibration: the model's calibrated response (`dpa_edge.calibration.load_calibration`), needed with
+            ``config.paces`` (the scorecard's calibrated, mdpa and mdpa-adam rows).
+        say: prints the scorecard's progress (None: silent).
 
     Returns:
         ``{"ground_truth": {...}, "methods": {method: {...}}, "config": {...}}`` (processes other than the
-        main one return the same structure with empty ``methods``).
+        main one return the same structure with empty ``methods``); with ``config.paces`` also ``"paced"``
+        (``{pace: {method: {...}}}``, `dpa_edge.pace_eval.run_paced`) and ``"paced_config"``.
+
+    Raises:
+        ValueError: a model, classes or data that do not fit; with ``config.paces``, no fine instrument, no
+            calibration or one that cannot pace the compared pairs (before any generation).
     """
     config = CompareConfig() if config is None else config
     check_inputs(model, classes, gt_windows)
     pairs = transition_pairs(classes, config.source, config.targets)
+    if config.paces is not None:
+        if fine_classifier is None:
+            raise ValueError("the scorecard at a pace (`paces`) reads the pace with the fine instrument: give "
+                             "`fine_classifier`")
+        if calibration is None:
+            raise ValueError("the scorecard at a pace (`paces`) needs the model's calibration (dpa-motion calibrate "
+                             "--model DIR): give `calibration`")
+        check_calibration_pairs(calibration, pairs, "the calibration")
     length = model.config.seq_len
     counts = protocol_counts(config.num_clips, config.num_segments, length, length // 2, length // 2)
     jobs = [(i, pairs[i % len(pairs)]) for i in range(counts[1])]
@@ -271,7 +330,12 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     extra = extra_rows(context, classes, results, timing)
     add_gradualness({m: s for m, s in results.items() if m != "mdpa-timeline"})
     described = _describe(config, model, pairs, counts, gt, fine_classifier)
-    return {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
+    out = {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
+    if config.paces is not None:
+        paced_context = PacedContext(setup, normalizer, classifier, fine_classifier, gt_windows, gt, cover, jobs,
+                                     length, calibration)
+        out["paced"], out["paced_config"] = run_paced(paced_context, config.paces, say)
+    return out
 
 
 # command line
@@ -305,14 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--guidance-scale", type=float, default=DEFAULT_GUIDANCE_SCALE,
                         help="CFG weight of every method (default 2)")
     parser.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
-    parser.add_argument("--frame-time", choices=FRAME_TIMES, default="data",
-                        help="kinetic frame time: 1/fps of the data (default) or the references' 1/60")
-    parser.add_argument("--feature-set", choices=metrics.FEATURE_SETS, default="aist")
     parser.add_argument("--diversity-pairs", type=int, help="sampled pairs for diversity (default all pairs)")
-    parser.add_argument("--methods", nargs="+", choices=METHODS + DIAGNOSTIC_METHODS, default=list(METHODS))
-    parser.add_argument("--hold-target", type=int, default=1,
-                        help="the last N segments are the target for every method (default 1, the paper's; 2: the "
-                             "whole last window, symmetric with the source)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS + DIAGNOSTIC_METHODS, default=list(METHODS),
+                        help="the rows (default: %(default)s; step, the hard switch, is a diagnostic row)")
     parser.add_argument("--batch-size", type=int, default=64, help="sequences per sample() call")
     parser.add_argument("--lam", type=float, default=DEFAULT_MDPA.lam, help="M-DPA overlap-cost weight")
     parser.add_argument("--energy-weighting", default=DEFAULT_MDPA.energy_weighting, help="M-DPA c_t")
@@ -329,9 +388,50 @@ def build_parser() -> argparse.ArgumentParser:
                         help="how the overlapping predictions join, the same for every method (default %(default)s; "
                              "copy: EDGE's, segment k's tail overwrites k+1's head)")
     add_quiet_option(parser, "no progress bars or messages: only the table")
-    parser.add_argument("--share-matched", action="store_true",
-                        help="also give every row's FIDs against GT windows with the class mix of its own windows")
+    paced = parser.add_argument_group(
+        "the scorecard at a chosen pace", "every method family set to each pace by its own knob (chosen on tuning "
+        "seeds), scored on the rows' seeds with share-matched FIDs, seams and foot sliding (the JSON's \"paced\"); "
+        "needs the model folder's calibration.json (dpa-motion calibrate) and the fine instrument")
+    paced.add_argument("--paced", nargs="?", const=",".join(PACES), type=_paces_arg, metavar="PACE,PACE,...",
+                       help=f"run the scorecard at these paces (default, when given without a value: all of "
+                            f"{', '.join(f'{n} = crossing at {v:.3g}' for n, v in PACES.items())})")
+    paced.add_argument("--pace-tuning-sequences", type=int, metavar="N",
+                       help="tuning sequences per knob value (default 2 per transition pair; their seeds are disjoint "
+                            "from the scored ones)")
+    paced.add_argument("--pace-grid", type=_exponents_arg, default=DEFAULT_EXPONENTS, metavar="A,A,...",
+                       help="the warp exponents the continuous knobs are tuned over (default 0.35 .. 2.83, a factor "
+                            "sqrt(2) apart)")
+    diagnostics = parser.add_argument_group(
+        "diagnostics", "options that exist to produce one diagnostic (benchmarks/diagnostics/), like the step row "
+        "of --methods; the defaults are the protocol's")
+    diagnostics.add_argument("--hold-target", type=int, default=1,
+                             help="the last N segments are the target for every method (default 1, the paper's; 2: "
+                                  "the whole last window, symmetric with the source)")
+    diagnostics.add_argument("--share-matched", action="store_true",
+                             help="also give every row's FIDs against GT windows with the class mix of its own "
+                                  "windows")
+    diagnostics.add_argument("--frame-time", choices=FRAME_TIMES, default="data",
+                             help="kinetic frame time: 1/fps of the data (default) or the references' 1/60")
+    diagnostics.add_argument("--feature-set", choices=metrics.FEATURE_SETS, default="aist",
+                             help="the FID features: the AIST++ / Bailando++ ones (default) or the reconstruction "
+                                  "of the paper's")
     return parser
+
+
+def _paces_arg(text: str) -> tuple[str, ...]:
+    """A ``--paced`` argument: comma-separated names of `PACES` (an argparse error listing them otherwise)."""
+    try:
+        return check_paces([name.strip() for name in text.split(",") if name.strip()])
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _exponents_arg(text: str) -> tuple[float, ...]:
+    """A ``--pace-grid`` argument: comma-separated exponents > 0, increasing."""
+    try:
+        return check_exponents([float(v) for v in text.split(",")])
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _check_timeline_arg(parser: argparse.ArgumentParser, args: argparse.Namespace,
@@ -360,7 +460,8 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          timeline=args.timeline[0] if args.timeline else None,
                          timeline_segments=args.timeline[1] if args.timeline else None,
                          continuation=args.continuation, hold_target=args.hold_target,
-                         share_matched=args.share_matched, stitching=args.stitching)
+                         share_matched=args.share_matched, stitching=args.stitching, paces=args.paced,
+                         pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences)
 
 
 @dataclass(frozen=True)
@@ -565,13 +666,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         loaded = load_motion_model(args.model)  # None: the shipped default
         _check_timeline_arg(parser, args, loaded.classes)
+        calibration = None if config.paces is None else paced_calibration(args, config, loaded)
         inputs = prepare(args, config, loaded, say)
     except (ValueError, OSError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return 2
     gt_windows = inputs.split.test
     results = compare(loaded.model, loaded.normalizer, loaded.classes, gt_windows, inputs.classifier.classifier,
-                      config, None if inputs.fine is None else inputs.fine.classifier)
+                      config, None if inputs.fine is None else inputs.fine.classifier, calibration, say)
     if not is_main:
         return 0
     results["config"].update({
@@ -582,13 +684,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         **_instrument_config("classifier", inputs.classifier, gt_windows),
         **_instrument_config("fine_classifier", inputs.fine, gt_windows),
     })
+    if "paced" in results:
+        print("## The paper's Table 1 protocol (per-window FID against class-balanced held-out windows)\n")
     print(format_table(results))
+    if "paced" in results:
+        print("\n## At a chosen pace (the scorecard: share-matched FID, every family at the same crossing)\n")
+        print(format_paced_table(results))
     if args.json is not None:
         say(f"wrote {write_json(results, args.json)}")
     if args.plots is not None:
-        for path in [*plot_figures(results, args.plots), plot_seams(results, args.plots)]:
+        paths = [*plot_figures(results, args.plots), plot_seams(results, args.plots)]
+        if "paced" in results:
+            paths.append(plot_pace_frontier(results, args.plots))
+        for path in paths:
             say(f"wrote {path}")
     return 0
+
+
+def paced_calibration(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel) -> Calibration:
+    """The model folder's calibration for ``--paced``, checked before any data is read or classifier trained.
+
+    Raises:
+        ValueError: ``--fine-classifier none`` (the pace's instrument), compared pairs the file cannot pace.
+        FileNotFoundError: the folder has no calibration (the message says how to make one).
+    """
+    if args.fine_classifier is not None and str(args.fine_classifier).lower() == NO_FINE:
+        raise ValueError(f"--paced reads the pace with the fine instrument: leave out --fine-classifier {NO_FINE}")
+    calibration = load_calibration(loaded)
+    try:
+        pairs = transition_pairs(loaded.classes, config.source, config.targets)
+    except ValueError as error:
+        raise ValueError(f"--source / --target: {error} (the model in {loaded.directory})") from None
+    check_calibration_pairs(calibration, pairs, str(calibration_path(loaded.directory)))
+    return calibration
 
 
 if __name__ == "__main__":

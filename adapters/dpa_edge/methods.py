@@ -11,6 +11,10 @@ of a method name is built by `make_guidance`, so the CLI's methods are the evalu
 - ``calibrated`` (`PACE_METHODS`, ``dpa-motion transition``): the schedule of a requested pace, the inverse of the
   model's calibrated response (`dpa_guidance.pace`); `make_guidance` takes it as ``pace``
   (`dpa_edge.calibration.calibrated_pace`).
+- M-DPA at a pace: ``make_guidance("mdpa", pace=...)`` (or ``"mdpa-adam"``) is
+  `dpa_guidance.pace.CalibratedControlEnergyGuidance`: the same objective, solver and knobs plus a prior toward the
+  calibrated weights of the pace (``prior_weight``, default `dpa_guidance.pace.DEFAULT_PACE_PRIOR_WEIGHT`), the
+  solver started there (its trust region centred on them). Without ``pace``, ``mdpa`` is the paper's objective.
 """
 
 from __future__ import annotations
@@ -21,7 +25,12 @@ from typing import Any
 
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_guidance import ControlEnergyGuidance, ScheduleGuidance
-from dpa_guidance.pace import CalibratedGuidance, CalibratedSchedule
+from dpa_guidance.pace import (
+    DEFAULT_PACE_PRIOR_WEIGHT,
+    CalibratedControlEnergyGuidance,
+    CalibratedGuidance,
+    CalibratedSchedule,
+)
 
 __all__ = [
     "ALL_METHODS",
@@ -164,14 +173,18 @@ def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SC
         lam: the overlap-cost weight, replacing the knobs' (None keeps it).
         trust_region: the exact solver's radius around the ramp, replacing the knobs' (None keeps it; ``<= 0``:
             none).
-        pace: for ``"calibrated"`` (required there): the pair's calibrated schedule
-            (`dpa_edge.calibration.calibrated_pace`).
+        pace: the pair's calibrated schedule of a requested profile (`dpa_edge.calibration.calibrated_pace`):
+            required for ``"calibrated"``; for ``"mdpa"`` / ``"mdpa-adam"`` it gives M-DPA at that pace
+            (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: the knobs' prior_weight, default
+            `DEFAULT_PACE_PRIOR_WEIGHT`, toward the calibrated weights, the solver started at them); refused for the
+            other methods.
 
     Returns:
         The guider.
 
     Raises:
-        ValueError: an unknown method (listing `ALL_METHODS`), or an unknown knob in `mdpa` (listing them).
+        ValueError: an unknown method (listing `ALL_METHODS`), an unknown knob in `mdpa` (listing them), a pace for
+            a method that takes none, or a pace with a named ``reference_schedule`` in the knobs.
     """
     check_method(method, ALL_METHODS)
     options = mdpa_options(mdpa)
@@ -185,10 +198,23 @@ def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SC
                              "(dpa_edge.calibration.calibrated_pace)")
         return CalibratedGuidance.from_schedule(pace, guidance_scale=guidance_scale, lam=options.lam,
                                                 energy_weighting=options.energy_weighting, stitching=stitching)
+    if pace is not None and method not in MDPA_METHODS:
+        raise ValueError(f"method {method!r} takes no `pace`: it is for calibrated, {', '.join(MDPA_METHODS)}")
     if method not in MDPA_METHODS:
         return ScheduleGuidance(method, guidance_scale=guidance_scale, lam=options.lam,
                                 energy_weighting=options.energy_weighting, stitching=stitching)
     knobs = options.as_dict()
+    if pace is not None:
+        if options.reference_schedule is not None:
+            raise ValueError(f"M-DPA at a pace pulls toward the pace's calibrated weights; the knobs' "
+                             f"reference_schedule {options.reference_schedule!r} would replace them: leave it unset")
+        knobs.pop("init")  # the solver starts at the calibrated weights (PACE_INIT)
+        knobs["prior_weight"] = DEFAULT_PACE_PRIOR_WEIGHT if options.prior_weight is None else options.prior_weight
+        if method == "mdpa-adam":
+            knobs.pop("trust_region")
+        solver = "adam" if method == "mdpa-adam" else "exact"
+        return CalibratedControlEnergyGuidance.from_schedule(pace, guidance_scale=guidance_scale, solver=solver,
+                                                             stitching=stitching, **knobs)
     if method == "mdpa-adam":
         knobs.pop("trust_region")
         return ControlEnergyGuidance(guidance_scale=guidance_scale, solver="adam", stitching=stitching, **knobs)

@@ -36,6 +36,8 @@ from dpa_edge.skeleton import SMPL_JOINT_NAMES
 __all__ = [
     "ACCELERATIONS",
     "FEATURE_SETS",
+    "FOOT_CONTACT_HEIGHT",
+    "FOOT_JOINT_GROUPS",
     "HIP_WIDTH",
     "HUMERUS_LENGTH",
     "MANUAL_TIME_PER_FRAME",
@@ -47,6 +49,7 @@ __all__ = [
     "diversity",
     "extract_features",
     "fid",
+    "foot_sliding",
     "kinetic_features",
     "manual_features",
     "to_feature_frame",
@@ -73,6 +76,10 @@ SQRTM_OFFSET = 1e-5
 """Diagonal offset of the FID retry when sqrtm is not finite."""
 KINETIC_SLIDING_WINDOW = 2
 """The references' sliding half-window, in frames."""
+FOOT_JOINT_GROUPS = (("lankle", "rankle"), ("ltoes", "rtoes"))
+"""The foot joints of `foot_sliding`, in groups that share a floor height (ankles, toes)."""
+FOOT_CONTACT_HEIGHT = 0.05
+"""A foot joint within this many metres of its group's lowest point in the clip is in contact (`foot_sliding`)."""
 
 # Body constants from fixed reference points (Y-up, metres), not from the input skeleton.
 _LSHOULDER_POINT = (0.199113488, 0.236807942, -0.0180702247)
@@ -557,3 +564,51 @@ def acceleration_jerk_stats(clips: Iterable[Any], fps: float) -> dict[str, float
         "jerk_mean": float(jerk.mean()),
         "jerk_var": float(jerk.var()),
     }
+
+
+def foot_sliding(clips: Any, fps: float, up: str = "z",
+                 contact_height: float = FOOT_CONTACT_HEIGHT) -> dict[str, float]:
+    """Foot sliding: the horizontal speed of the foot joints while they are in contact, pooled over the clips.
+
+    A foot joint (`FOOT_JOINT_GROUPS`: the ankles, the toes) is in contact at frame t when its height is within
+    `contact_height` of the lowest height of its group (both ankles, or both toes) over the clip's frames: the
+    clip's own floor, so that a motion floating or sunk as a whole is measured alike. A frame pair (t, t + 1) in
+    which the joint is in contact at both frames contributes its horizontal displacement times fps. Real motion
+    slides little (a planted foot does not move); a generated one that skates scores high.
+
+    Args:
+        clips: (N, T, J, 3) absolute joint positions in metres, SMPL joint order (J = 22 or 24), T >= 2.
+        fps: the frame rate.
+        up: the up axis, ``"z"`` (EDGE's output) or ``"y"``.
+        contact_height: the contact threshold in metres (default `FOOT_CONTACT_HEIGHT`).
+
+    Returns:
+        ``{"foot_sliding": mean speed in m/s over the contact pairs (NaN if none), "foot_contact_fraction": the
+        fraction of (joint, frame pair) entries in contact}``.
+
+    Raises:
+        ValueError: not (N, T, J, 3) positions with T >= 2 and J in `MANUAL_JOINT_COUNTS`, a bad up axis,
+            fps or threshold.
+    """
+    check_choice("up", up, UP_AXES)
+    fps = _check_positive(fps, "fps")
+    contact_height = _check_positive(contact_height, "contact_height")
+    array = _as_array(clips, "clips")
+    if array.ndim != 4 or array.shape[-1] != 3 or array.shape[1] < 2 or array.shape[2] not in MANUAL_JOINT_COUNTS:
+        raise ValueError(f"`clips` must be (N, T, J, 3) joint positions with T >= 2 frames and J in "
+                         f"{MANUAL_JOINT_COUNTS} (SMPL order), got shape {array.shape}")
+    vertical = 2 if up == "z" else 1
+    horizontal = [axis for axis in range(3) if axis != vertical]
+    speeds, contacts = [], []
+    for group in FOOT_JOINT_GROUPS:
+        feet = array[:, :, [_JOINT_INDEX[name] for name in group]]  # (N, T, G, 3)
+        height = feet[..., vertical]
+        floor = height.min(axis=(1, 2), keepdims=True)  # the group's lowest point in each clip
+        touching = height - floor < contact_height  # (N, T, G)
+        both = touching[:, 1:] & touching[:, :-1]  # (N, T-1, G)
+        step = np.linalg.norm(np.diff(feet[..., horizontal], axis=1), axis=-1) * fps  # (N, T-1, G)
+        speeds.append(step[both])
+        contacts.append(both.reshape(-1))
+    speed, contact = np.concatenate(speeds), np.concatenate(contacts)
+    return {"foot_sliding": float(speed.mean()) if len(speed) else float("nan"),
+            "foot_contact_fraction": float(contact.mean())}

@@ -14,7 +14,8 @@ import numpy as np
 
 from dpa_edge.methods import EXTRA_ROWS, LABELS, MDPA_METHODS
 
-__all__ = ["EXTRA_ROWS", "LABELS", "format_table", "plot_figures", "plot_seam_profile", "plot_seams", "write_json"]
+__all__ = ["EXTRA_ROWS", "LABELS", "format_paced_table", "format_table", "plot_figures", "plot_pace_frontier",
+           "plot_seam_profile", "plot_seams", "write_json"]
 
 _COLUMNS = (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("div_k", "Div_k"), ("div_m", "Div_m"),
             ("accel_mean", "acc"), ("accel_var", "acc var"), ("jerk_mean", "jerk"), ("jerk_var", "jerk var"),
@@ -79,6 +80,89 @@ def _extra_lines(methods: dict) -> list[str]:
                          f"{scores['boundary_pose_seam_percentile']:.3g}); known frames vs clip: max error "
                          f"{scores['known_max_error']:.3g} m ({scores['known_max_error_features']:.3g} normalised)")
     return lines
+
+
+_PACED_COLUMNS = (("crossing", "crossing"), ("crossing_error", "vs pace"), ("rise", "rise"),
+                  ("fid_k", "FID_k sm"), ("fid_m", "FID_m sm"), ("fid_k_balanced", "FID_k bal"),
+                  ("fid_m_balanced", "FID_m bal"), ("pj", "PJ"), ("auj", "AUJ"), ("seam_percentile", "seam pct"),
+                  ("foot_sliding", "foot slide"), ("accel_mean", "acc"), ("jerk_mean", "jerk"))
+"""The scorecard's columns (`dpa_edge.pace_eval`)."""
+
+
+def format_paced_table(results: dict) -> str:
+    """The scorecard (`dpa_edge.pace_eval.run_paced`): a markdown table per pace, the knob chosen in each row.
+
+    Under each table: the Ground Truth's own values of the same measures, and what the knobs are.
+    """
+    paced, described = results["paced"], results.get("paced_config", {})
+    header = ["method", "knob", *(name for _, name in _PACED_COLUMNS)]
+    lines = []
+    for pace, rows in paced.items():
+        target = described.get("paces", {}).get(pace)
+        lines += [f"### {pace}" + ("" if target is None else f" (crossing at {target:.3g})"), "",
+                  "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for method, entry in rows.items():
+            knob = entry.get("knob", {})
+            shown = _cell(knob.get("value")) + (" (edge)" if knob.get("at_grid_edge") else "")
+            cells = [_cell(entry.get(key)) for key, _ in _PACED_COLUMNS]
+            lines.append("| " + " | ".join([LABELS.get(method, method), shown, *cells]) + " |")
+        lines.append("")
+    gt = described.get("ground_truth", {})
+    if gt:
+        lines.append("Ground Truth (its own windows): " + ", ".join(
+            f"{name} {_cell(gt[key])}" for key, name in (("fid_k", "FID_k"), ("fid_m", "FID_m"), ("pj", "PJ"),
+                                                         ("auj", "AUJ"), ("foot_sliding", "foot slide"),
+                                                         ("accel_mean", "acc"), ("jerk_mean", "jerk")) if key in gt))
+    for method, knob in described.get("knobs", {}).items():
+        lines.append(f"knob of {LABELS.get(method, method)}: {knob}")
+    return "\n".join(lines)
+
+
+def plot_pace_frontier(results: dict, directory: str | Path) -> Path:
+    """Realism against pace: share-matched FID_k (and FID_m) against the measured crossing, a line per family.
+
+    Args:
+        results: what `compare` returned with its scorecard (``paced``).
+        directory: the folder of the figure, ``pace_frontier.png``.
+
+    Returns:
+        The written file.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paced = results["paced"]
+    path = Path(directory) / "pace_frontier.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    methods = list(dict.fromkeys(m for rows in paced.values() for m in rows))
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for axis, key, name in ((axes[0], "fid_k", "FID_k"), (axes[1], "fid_m", "FID_m")):
+        for method in methods:
+            points = sorted((rows[method]["crossing"], rows[method][key]) for rows in paced.values()
+                            if method in rows and _finite(rows[method]["crossing"]) and _finite(rows[method][key]))
+            if points:
+                x, y = zip(*points)
+                axis.plot(x, y, marker="o", label=LABELS.get(method, method),
+                          linewidth=2.0 if method in MDPA_METHODS else 1.2)
+        for pace, target in results.get("paced_config", {}).get("paces", {}).items():
+            axis.axvline(target, color="grey", linestyle=":", linewidth=0.8)
+            axis.annotate(pace, (target, 1.0), xycoords=("data", "axes fraction"), fontsize=7, ha="center",
+                          va="bottom", color="grey")
+        axis.set(xlabel="pace: crossing of P(target) = 1/2 (0 = source segment, 1 = target segment)",
+                 ylabel=f"{name}, share-matched (lower: more real)")
+    if axes[0].get_legend_handles_labels()[0]:  # no line where no family reached a finite crossing
+        axes[0].legend(fontsize=7)
+    figure.suptitle("realism against pace", y=1.04)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(figure)
+    return path
+
+
+def _finite(value) -> bool:
+    """Whether `value` is a finite number."""
+    return isinstance(value, (int, float, np.floating)) and math.isfinite(float(value))
 
 
 def _json_ready(value):
