@@ -18,7 +18,8 @@ every batch element travels between its own source and target (:mod:`dpa_guidanc
 Per step (docs/method.md): one model call on a batch holding every segment's unconditional,
 source and target inputs; the guidance picks the weights; the mixed prediction is stitched
 (:mod:`dpa_guidance.stitching`: ``"copy"`` writes ``P_k+1[:o] <- P_k[L-o:]``, ``"average"`` and ``"crossfade"``
-give both segments a windowed mean); every segment steps with the same copied noise; the state overlaps are
+give both segments a windowed mean); an optional ``denoised_fn`` constrains its x0 estimate frame by frame;
+every segment steps with the same copied noise; the state overlaps are
 copied again (``x_k+1[:o] <- x_k[L-o:]``) after every step, the last included.
 
 The segments travel from ``source`` to ``target``, or along a ``timeline`` of waypoints through more
@@ -243,7 +244,7 @@ class LongRangeSampler:
         target: torch.Tensor | None = None,
         null: torch.Tensor | None = None,
         num_segments: int | None = None,
-        window_segments: int = 4,
+        window_segments: int = 6,
         commit_segments: int | None = None,
         batch_size: int = 1,
         feature_dim: int | Sequence[int] | None = None,
@@ -280,15 +281,18 @@ class LongRangeSampler:
             target: the target condition, same layout.
             null: the unconditional condition, same layout (required).
             num_segments: K >= 2 segments of the whole sequence (required).
-            window_segments: W >= 2, segments denoised together.
+            window_segments: W >= 2, segments denoised together (default 6). A larger window costs less per
+                segment (about ``W / C`` segments' denoising each) but holds more memory and makes the first
+                segment wait for a larger window.
             commit_segments: C, segments committed per window, ``1 <= C <= W - 1``; None (default): ``W - 1``
                 (:func:`default_commit`). The trade-off: a committed segment was denoised with the ``W - C``
                 segments after it (its look-ahead), and every segment costs about ``W / C`` segments'
                 denoising. A smaller commit looks further ahead and costs more: C = 1 looks W - 1 segments
                 ahead and denoises every segment W times; the default looks one segment ahead (the next
                 segment, whose head is the committed segment's tail, shapes it) at about ``W / (W - 1)`` times
-                the whole sequence's cost (with W = 4, 0.75-0.78 x its throughput on the benchmark network,
-                `benchmarks/bench_streaming.py`).
+                the whole sequence's cost. Measured (`benchmarks/bench_streaming.py`; README, "Speed"): the
+                defaults stream at 0.8-1.0 x the whole sequence's throughput, W = 4 with C = 3 at about 0.75 x,
+                C = 1 at W = 4 at about 0.26 x.
             batch_size: B.
             feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()``; required).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.

@@ -181,6 +181,20 @@ def test_compare_scores_the_model_on_its_own_held_out_split_and_caches_its_class
     assert model_instrument(cli.load_motion_model(None)).folder == DEFAULT_CLASSIFIER_DIR
 
 
+def test_calibrate_uses_compares_instrument_trained_on_the_models_own_data(trained, tmp_path, capsys):
+    model = model_copy(trained, tmp_path)
+    code, stdout, err = run_cli(capsys, "calibrate", "--model", model, "--grid", "0,1", "--samples", "1", "--steps",
+                                "1", "--classes", "everyday,pop")  # fmt: skip
+    assert code == 0, err
+    calibration = json.loads((model / "calibration.json").read_text())
+    assert calibration["metadata"]["instrument"]["classes"] == ["break", "everyday", "pop"]
+    assert (model / "classifier" / "accuracy.json").is_file()  # trained on the training split, cached, shared
+    assert "classifier" in calibration["metadata"]["instrument"]["folder"]
+    code, _, err = run_cli(capsys, "calibrate", "--model", model, "--grid", "0,1", "--samples", "1", "--steps", "1",
+                           "--aist-dir", tmp_path / "nowhere")  # fmt: skip
+    assert code != 0 and "nowhere" in err and "Traceback" not in err
+
+
 def test_compare_checks_the_classes_and_the_data_before_training_anything(own_data, trained, tmp_path, capsys):
     aist, amass = own_data
     model = model_copy(trained, tmp_path)

@@ -45,7 +45,7 @@ from dpa_edge.export import (
 )
 from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.methods import check_method as _check_method_name
-from dpa_edge.options import add_model_option, add_quiet_option, add_seed_option
+from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_edge.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
@@ -468,14 +468,24 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         class_id(motion_model, name)
     if classes is not None and len(set(classes)) < 2:
         raise UsageError(f"--classes needs at least 2 different classes, got {args.classes!r}")
-    folder = DEFAULT_CLASSIFIER_DIR if args.classifier is None else args.classifier
-    if not (Path(folder) / "config.json").is_file():
-        raise UsageError(f"--classifier {str(folder)!r} holds no classifier (no config.json); the shipped instrument "
-                         f"is {DEFAULT_CLASSIFIER_DIR}")
-    try:
-        classifier = load_classifier(folder)
-    except Exception as error:  # a corrupt folder fails in many ways (JSON, safetensors, shapes): name the folder
-        raise UsageError(f"cannot load the classifier in {str(folder)!r}: {error}") from error
+    if args.classifier is None:  # compare's instrument: the shipped one, or one trained on the model's own data
+        from dpa_edge.eval_inputs import model_instrument
+
+        try:
+            instrument = model_instrument(motion_model, args.aist_dir, args.amass_dir, args.humanml3d_index,
+                                          report=None if args.quiet else print)
+        except (ValueError, OSError) as error:
+            raise UsageError(str(error)) from None
+        classifier, folder = instrument.classifier, instrument.folder or DEFAULT_CLASSIFIER_DIR
+    else:
+        folder = args.classifier
+        if not (Path(folder) / "config.json").is_file():
+            raise UsageError(f"--classifier {str(folder)!r} holds no classifier (no config.json); the shipped "
+                             f"instrument is {DEFAULT_CLASSIFIER_DIR}")
+        try:
+            classifier = load_classifier(folder)
+        except Exception as error:  # a corrupt folder fails in many ways (JSON, safetensors, shapes): name it
+            raise UsageError(f"cannot load the classifier in {str(folder)!r}: {error}") from error
     command = "dpa-motion " + " ".join(sys.argv[1:]) if Path(sys.argv[0]).name == "dpa-motion" else None
     try:
         calibration = calibrate_model(motion_model, classifier, folder, args.grid, args.samples, args.seed, args.steps,
@@ -718,8 +728,10 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--classes", metavar="CLASS,CLASS,...",
                            help="calibrate the ordered pairs of these classes only (default: all the model's)")
     calibrate.add_argument("--classifier", type=Path, metavar="DIR",
-                           help="the instrument (default: the shipped full-window classifier, "
-                                "dpa_edge/pretrained/classifier)")
+                           help="the instrument (default: compare's: the shipped full-window classifier, "
+                                "dpa_edge/pretrained/classifier, where it knows the model's classes, else the one "
+                                "cached in the model folder, trained there on the model's own data if missing)")
+    add_data_options(calibrate)
     add_seed_option(calibrate)
     add_quiet_option(calibrate)
     calibrate.set_defaults(run=_cmd_calibrate)

@@ -123,12 +123,13 @@ def process_state() -> PartialState:
 def make_sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, config: CompareConfig) -> LongRangeSampler:
     """EDGE's DDIM sampler for `model`: overlap L/2, eps re-derived from the clipped x0 (stitching: the guidance's).
 
-    With a normaliser, the x0 estimates' rotations are projected onto proper ones (`rotation_projection`), as in
-    `dpa-motion`.
+    With a normaliser and ``config.rotation_projection``, the x0 estimates' rotations are projected onto proper ones
+    (`rotation_projection`), as in `dpa-motion`.
     """
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
                             overlap=length // 2, root_channels=root_channels, max_batch_size=config.max_batch_size,
                             use_clipped_model_output=True,
-                            denoised_fn=None if normalizer is None else rotation_projection(normalizer))
+                            denoised_fn=rotation_projection(normalizer)
+                            if normalizer is not None and config.rotation_projection else None)

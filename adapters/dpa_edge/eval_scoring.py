@@ -11,21 +11,32 @@
   ``config.jerk_level`` of the reference draw), the seam/interior ratio of the root-relative joint acceleration
   ``seam_accel_ratio`` (median over sequences) and its profile ``accel_profile`` (the ``seams.png`` figure). The
   Ground Truth row is measured at the pseudo-seam L // 2 of its windows, where the re-sliced windows hold the seams.
+- The JSON's ``config`` (`describe_protocol`): every protocol setting, stated, beside the scores it explains.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import asdict
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from dpa_edge import metrics
-from dpa_edge.classifier import MotionClassifier, sequence_probabilities, transition_metrics, window_positions
+from dpa_edge.classifier import (
+    MIN_RISE,
+    RISE_LEVELS,
+    MotionClassifier,
+    sequence_probabilities,
+    transition_metrics,
+    window_positions,
+)
 from dpa_edge.data.windows import WindowSet
+from dpa_edge.eval_generation import process_state
 from dpa_edge.protocol import (
+    GRADUAL_FRACTION,
     JERK_WINDOW,
     SEAM_RADIUS,
     acceleration_profile,
@@ -47,8 +58,8 @@ from dpa_guidance import slice_windows
 if TYPE_CHECKING:
     from dpa_edge.evaluate import CompareConfig
 
-__all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "feature_fps", "ground_truth", "pose", "record_clips",
-           "score_method", "window_features"]
+__all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "describe_protocol", "feature_fps", "ground_truth", "pose",
+           "record_clips", "score_method", "window_features"]
 
 def feature_fps(config: CompareConfig) -> float:
     """The kinetic features' frame rate: the data's, or the references' 60."""
@@ -248,3 +259,32 @@ def window_features(windows: WindowSet, config: CompareConfig) -> tuple[np.ndarr
 def pose(positions: np.ndarray) -> np.ndarray:
     """Joint positions relative to each frame's root (..., T, J, 3): the pose without the root's motion."""
     return positions - positions[..., :1, :]
+
+
+def describe_protocol(config: CompareConfig, length: int, pairs: list, counts: tuple[int, int], gt: dict,
+                      fine_classifier: MotionClassifier | None = None) -> dict:
+    """The JSON's ``config`` (`dpa_edge.evaluate.compare`): every protocol setting, stated; `length`: L."""
+    settings = asdict(config)
+    if config.paces is None:  # no scorecard: the record of a comparison without one, as it was
+        for key in ("paces", "pace_grid", "pace_tuning_sequences"):
+            settings.pop(key)
+    return {
+        **settings, "mdpa": config.mdpa.as_dict(),
+        "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
+        "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
+        "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
+        "sampler": f"EDGE DDIM (cosine, clip x0, trailing), predictions stitched by {config.stitching}, state and "
+                   "noise copied" + (", x0 rotations projected" if config.rotation_projection else "")
+                   + "; same for all methods",
+        "frame_time_seconds": 1 / feature_fps(config), "fps": FPS, "kinetic_acceleration": "reference",
+        "diversity": "all pairs" if config.diversity_pairs is None else f"{config.diversity_pairs} sampled pairs",
+        "features": "FK joint positions, root-relative (frame 0), Y-up", "gt_split": "held out (test)",
+        "gt_draw": gt["draw"], "gt_with_replacement": any(v["with_replacement"] for v in gt["draw"].values()),
+        "gradual_fraction": GRADUAL_FRACTION, "rise_levels": list(RISE_LEVELS), "min_rise": MIN_RISE,
+        "num_processes": process_state().num_processes,
+        "fine_instrument_frames": None if fine_classifier is None else fine_classifier.config.window,
+        "seam_frames": seam_frames(config.num_segments, length, length // 2), "jerk_level": gt["jerk"]["level"],
+        "jerk_window": gt["jerk"]["window"],
+        "jerk_units": "metres / frame^3 (FlowMDM's PJ and AUJ; the level from the reference draw)",
+        "gt_pseudo_seam": gt["jerk"]["pseudo_seam"], "seam_accel_radius": SEAM_RADIUS,
+    }

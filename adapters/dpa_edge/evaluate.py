@@ -20,25 +20,15 @@ seeds, segments and stitching (`CompareConfig.stitching`) for every method. The 
 Options for diagnosis (`CompareConfig`; `benchmarks/diagnostics/`): ``hold_target``, the ``step`` row,
 ``share_matched`` and ``stitching``. A second transition instrument (``fine_classifier``): a classifier of 10-frame
 pieces, slid with that window, scores every row's transition again (``fine``); the 30-frame one averages a whole
-segment, so a hard switch passes its rule. The command line uses the shipped classifiers by default
-(`DEFAULT_CLASSIFIER_DIR`, `DEFAULT_FINE_CLASSIFIER_DIR`, beside the default model; ``--fine-classifier none``: no
-fine one) when they fit the model; for another model's classes or segment length it trains both on the model's
-training split and caches them in the model folder (``MODEL/classifier``, ``MODEL/classifier_10f``, each with its
-held-out accuracy in ``accuracy.json``; reused while the data is the same).
+segment, so a hard switch passes its rule.
 
-Any model, its own data: the command line's ground truth is the held-out split of the data the model was trained
-on (`dpa_edge.data.load_model_windows`: the folders its ``training.json`` records, or ``--aist-dir``,
-``--amass-dir``, ``--humanml3d-index``); every class check runs before the classifiers are trained (`prepare`).
+This module holds `CompareConfig`, `compare` and its command line (``dpa-motion compare``, `main`); the parts:
 
-Generation (`dpa_edge.eval_generation`) shards the sequences over `accelerate` processes; the main process
-gathers, scores (`dpa_edge.eval_scoring`) and writes. Two optional rows, M-DPA through a timeline of classes and
-M-DPA continuing real clips: `dpa_edge.eval_rows`.
-
-The scorecard at a chosen pace (``--paced``, `CompareConfig.paces`; `dpa_edge.pace_eval`): beside the rows above
-(the paper's Table 1 protocol, unchanged), every method family set to each pace (``fast``, ``medium``, ``slow``:
-crossing at 1/3, 1/2, 2/3) by its own knob, chosen on tuning seeds, then scored on the rows' seeds with
-share-matched FIDs, seam scores and foot sliding: the JSON's ``paced`` and ``paced_config``. It needs the model
-folder's calibration (``dpa-motion calibrate``) and the fine instrument (the pace's).
+- `dpa_edge.eval_inputs`: the model's own held-out data, the class checks, the instruments, checked first (`prepare`).
+- `dpa_edge.eval_generation`: the sampler and every row's sequences, sharded over `accelerate` processes.
+- `dpa_edge.eval_scoring`: the scores, the same functions for every row and the Ground Truth.
+- `dpa_edge.eval_rows`: the optional rows (M-DPA through a timeline, M-DPA continuing real clips), ``hold_target``.
+- `dpa_edge.pace_eval`: the scorecard at a chosen pace (``--paced``, `CompareConfig.paces`; beside the rows above).
 """
 
 from __future__ import annotations
@@ -48,32 +38,33 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from dpa_edge import metrics
-from dpa_edge.calibration import calibration_path, load_calibration
 from dpa_edge.checks import check_choice
-from dpa_edge.classifier import (
+from dpa_edge.classifier import (  # the folders and loader re-exported: the benchmarks and tests read them here
     DEFAULT_CLASSIFIER_DIR,
     DEFAULT_FINE_CLASSIFIER_DIR,
-    DEFAULT_FINE_FRAMES,
-    MIN_RISE,
-    NO_FINE,
-    RISE_LEVELS,
     MotionClassifier,
-    cached_classifier,
     classifier_folders,
-    held_out_accuracy,
     load_classifier,
 )
-from dpa_edge.data.sources import SplitWindows, load_model_windows
-from dpa_edge.data.windows import WindowSet, cut_windows
+from dpa_edge.data.windows import WindowSet
 from dpa_edge.eval_generation import Generation, check_inputs, generate, make_sampler, process_state
+from dpa_edge.eval_inputs import (
+    CompareInputs,
+    Instrument,
+    add_instrument_options,
+    check_compare_classes,
+    inputs_record,
+    model_instrument,
+    prepare,
+)
 from dpa_edge.eval_rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
-from dpa_edge.eval_scoring import add_gradualness, clip_classes, feature_fps, ground_truth, score_method
+from dpa_edge.eval_scoring import add_gradualness, clip_classes, describe_protocol, ground_truth, score_method
 from dpa_edge.methods import (
     COMPARE_METHODS,
     DEFAULT_GUIDANCE_SCALE,
@@ -88,17 +79,15 @@ from dpa_edge.model import DanceDecoder
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
 from dpa_edge.pace_eval import (
     DEFAULT_EXPONENTS,
-    PACES,
     PacedContext,
-    check_calibration_pairs,
+    add_paced_options,
     check_exponents,
+    check_paced_inputs,
     check_paces,
+    paced_calibration,
     run_paced,
 )
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read them from here
-    GRADUAL_FRACTION,
-    SEAM_RADIUS,
     continuation_clips,
     gradualness,
     ground_truth_draws,
@@ -110,15 +99,8 @@ from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read th
     transition_pairs,
     velocity_jumps,
 )
-from dpa_edge.report import (
-    format_paced_table,
-    format_table,
-    plot_figures,
-    plot_pace_frontier,
-    plot_seams,
-    write_json,
-)
-from dpa_edge.representation import FPS, MinMaxNormalizer
+from dpa_edge.report import format_paced_table, format_table, plot_figures, plot_pace_frontier, plot_seams, write_json
+from dpa_edge.representation import MinMaxNormalizer
 from dpa_edge.sampling import DEFAULT_STITCHING, null_condition
 from dpa_guidance.energy import STITCHINGS, check_stitching
 from dpa_guidance.pace import Calibration
@@ -126,14 +108,12 @@ from dpa_guidance.pace import Calibration
 __all__ = [  # with names re-exported for the benchmarks and tests
     "DEFAULT_CLASSIFIER_DIR", "DEFAULT_FINE_CLASSIFIER_DIR", "DEFAULT_MDPA", "DIAGNOSTIC_METHODS", "EXTRA_ROWS",
     "FRAME_TIMES", "METHODS", "CompareConfig", "CompareInputs", "Instrument", "MDPAOptions", "build_parser",
-    "check_compare_classes", "classifier_folders", "clip_classes", "model_instrument", "prepare",
-    "compare", "continuation_clips", "ground_truth_draws", "gradualness", "load_classifier", "main", "make_guidance",
+    "check_compare_classes", "classifier_folders", "clip_classes", "model_instrument", "prepare", "compare",
+    "continuation_clips", "ground_truth_draws", "gradualness", "load_classifier", "main", "make_guidance",
     "make_sampler", "null_condition", "paced_calibration", "parse_timeline_arg", "plot_figures", "process_state",
-    "protocol_counts",
-    "seam_frames", "seam_metrics", "share_matched_draw", "timeline_waypoints", "transition_pairs", "velocity_jumps",
-    "waypoint_recognition", "write_json",
+    "protocol_counts", "seam_frames", "seam_metrics", "share_matched_draw", "timeline_waypoints", "transition_pairs",
+    "velocity_jumps", "waypoint_recognition", "write_json",
 ]
-
 METHODS = COMPARE_METHODS
 """The compared methods in the table's order (`dpa_edge.methods.COMPARE_METHODS`; `CompareConfig.methods`)."""
 FRAME_TIMES = ("data", "reference")
@@ -173,6 +153,8 @@ class CompareConfig:
         stitching: how every method's mixed predictions agree on the overlaps (`dpa_guidance.stitching`):
             ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
             segment k's tail overwrites k+1's head; `benchmarks/diagnostics/results/compare_average_stitching.md`).
+        rotation_projection: project every x0 estimate's 6D rotations onto proper ones (default, as `dpa-motion`;
+            `dpa_edge.representation.rotation_projection`); False: EDGE's sampler as it is.
         paces: the scorecard's paces (names of `dpa_edge.pace_eval.PACES`); None (default): no scorecard.
         pace_grid: the warp exponents the continuous knobs are tuned over (`dpa_edge.pace_eval.DEFAULT_EXPONENTS`).
         pace_tuning_sequences: tuning sequences per knob value (None: 2 per transition pair).
@@ -201,6 +183,7 @@ class CompareConfig:
     hold_target: int = 1
     share_matched: bool = False
     stitching: str = DEFAULT_STITCHING
+    rotation_projection: bool = True
     paces: tuple[str, ...] | None = None
     pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
     pace_tuning_sequences: int | None = None
@@ -237,35 +220,6 @@ class CompareConfig:
                 raise ValueError(f"`pace_tuning_sequences` must be >= 1, got {self.pace_tuning_sequences}")
 
 
-def _describe(config: CompareConfig, model: DanceDecoder, pairs: list, counts: tuple[int, int], gt: dict,
-              fine_classifier: MotionClassifier | None = None) -> dict:
-    """The JSON's ``config``: every protocol setting, stated."""
-    length = model.config.seq_len
-    settings = asdict(config)
-    if config.paces is None:  # no scorecard: the record of a comparison without one, as it was
-        for key in ("paces", "pace_grid", "pace_tuning_sequences"):
-            settings.pop(key)
-    return {
-        **settings, "mdpa": config.mdpa.as_dict(),
-        "pairs": ["->".join(p) for p in pairs], "segment_length": length, "overlap": length // 2,
-        "slice_stride": length // 2, "windows_per_sequence": counts[0], "num_sequences": counts[1],
-        "sequence_seeds": [config.seed, config.seed + counts[1] - 1],
-        "sampler": f"EDGE DDIM (cosine, clip x0, trailing), predictions stitched by {config.stitching}, state and "
-                   "noise copied; same for all methods",
-        "frame_time_seconds": 1 / feature_fps(config), "fps": FPS, "kinetic_acceleration": "reference",
-        "diversity": "all pairs" if config.diversity_pairs is None else f"{config.diversity_pairs} sampled pairs",
-        "features": "FK joint positions, root-relative (frame 0), Y-up", "gt_split": "held out (test)",
-        "gt_draw": gt["draw"], "gt_with_replacement": any(v["with_replacement"] for v in gt["draw"].values()),
-        "gradual_fraction": GRADUAL_FRACTION, "rise_levels": list(RISE_LEVELS), "min_rise": MIN_RISE,
-        "num_processes": process_state().num_processes,
-        "fine_instrument_frames": None if fine_classifier is None else fine_classifier.config.window,
-        "seam_frames": seam_frames(config.num_segments, length, length // 2), "jerk_level": gt["jerk"]["level"],
-        "jerk_window": gt["jerk"]["window"],
-        "jerk_units": "metres / frame^3 (FlowMDM's PJ and AUJ; the level from the reference draw)",
-        "gt_pseudo_seam": gt["jerk"]["pseudo_seam"], "seam_accel_radius": SEAM_RADIUS,
-    }
-
-
 def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,
             classifier: MotionClassifier, config: CompareConfig | None = None,
             fine_classifier: MotionClassifier | None = None, calibration: Calibration | None = None,
@@ -300,13 +254,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     check_inputs(model, classes, gt_windows)
     pairs = transition_pairs(classes, config.source, config.targets)
     if config.paces is not None:
-        if fine_classifier is None:
-            raise ValueError("the scorecard at a pace (`paces`) reads the pace with the fine instrument: give "
-                             "`fine_classifier`")
-        if calibration is None:
-            raise ValueError("the scorecard at a pace (`paces`) needs the model's calibration (dpa-motion calibrate "
-                             "--model DIR): give `calibration`")
-        check_calibration_pairs(calibration, pairs, "the calibration")
+        check_paced_inputs(fine_classifier, calibration, pairs)
     length = model.config.seq_len
     counts = protocol_counts(config.num_clips, config.num_segments, length, length // 2, length // 2)
     jobs = [(i, pairs[i % len(pairs)]) for i in range(counts[1])]
@@ -329,7 +277,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     context = RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length, fine_classifier)
     extra = extra_rows(context, classes, results, timing)
     add_gradualness({m: s for m, s in results.items() if m != "mdpa-timeline"})
-    described = _describe(config, model, pairs, counts, gt, fine_classifier)
+    described = describe_protocol(config, length, pairs, counts, gt, fine_classifier)
     out = {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
     if config.paces is not None:
         paced_context = PacedContext(setup, normalizer, classifier, fine_classifier, gt_windows, gt, cover, jobs,
@@ -353,19 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--plots", type=Path, help="write the figures into this folder")
     add_model_option(parser)
     add_data_options(parser)
-    parser.add_argument("--classifier", type=Path,
-                        help="classifier folder: loaded if present, else trained on the training split + saved "
-                             "(default: the shipped one, dpa_edge/pretrained/classifier, when it knows the model's "
-                             "classes and segment length; else one trained on the model's training split, cached "
-                             "in MODEL/classifier)")
-    parser.add_argument("--fine-classifier",
-                        help="a second transition instrument on short windows (--fine-frames), the fine columns: "
-                             "loaded if present, else trained on the training split cut to that length + saved "
-                             "(default: the shipped 10-frame one, dpa_edge/pretrained/classifier_10f, when it fits "
-                             f"the model, else one cached in MODEL/classifier_<frames>f; '{NO_FINE}': no fine "
-                             "instrument)")
-    parser.add_argument("--fine-frames", type=int, default=DEFAULT_FINE_FRAMES,
-                        help=f"window of the fine instrument in frames (default {DEFAULT_FINE_FRAMES})")
+    add_instrument_options(parser)
     parser.add_argument("--guidance-scale", type=float, default=DEFAULT_GUIDANCE_SCALE,
                         help="CFG weight of every method (default 2)")
     parser.add_argument("--steps", type=int, default=50, help="DDIM steps (default 50)")
@@ -387,20 +323,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--stitching", choices=STITCHINGS, default=DEFAULT_STITCHING,
                         help="how the overlapping predictions join, the same for every method (default %(default)s; "
                              "copy: EDGE's, segment k's tail overwrites k+1's head)")
+    parser.add_argument("--rotation-projection", action=argparse.BooleanOptionalAction, default=True,
+                        help="project every x0 estimate's 6D rotations onto proper ones, as dpa-motion does "
+                             "(default on; --no-rotation-projection: EDGE's sampler as it is)")
     add_quiet_option(parser, "no progress bars or messages: only the table")
-    paced = parser.add_argument_group(
-        "the scorecard at a chosen pace", "every method family set to each pace by its own knob (chosen on tuning "
-        "seeds), scored on the rows' seeds with share-matched FIDs, seams and foot sliding (the JSON's \"paced\"); "
-        "needs the model folder's calibration.json (dpa-motion calibrate) and the fine instrument")
-    paced.add_argument("--paced", nargs="?", const=",".join(PACES), type=_paces_arg, metavar="PACE,PACE,...",
-                       help=f"run the scorecard at these paces (default, when given without a value: all of "
-                            f"{', '.join(f'{n} = crossing at {v:.3g}' for n, v in PACES.items())})")
-    paced.add_argument("--pace-tuning-sequences", type=int, metavar="N",
-                       help="tuning sequences per knob value (default 2 per transition pair; their seeds are disjoint "
-                            "from the scored ones)")
-    paced.add_argument("--pace-grid", type=_exponents_arg, default=DEFAULT_EXPONENTS, metavar="A,A,...",
-                       help="the warp exponents the continuous knobs are tuned over (default 0.35 .. 2.83, a factor "
-                            "sqrt(2) apart)")
+    add_paced_options(parser)
     diagnostics = parser.add_argument_group(
         "diagnostics", "options that exist to produce one diagnostic (benchmarks/diagnostics/), like the step row "
         "of --methods; the defaults are the protocol's")
@@ -416,22 +343,6 @@ def build_parser() -> argparse.ArgumentParser:
                              help="the FID features: the AIST++ / Bailando++ ones (default) or the reconstruction "
                                   "of the paper's")
     return parser
-
-
-def _paces_arg(text: str) -> tuple[str, ...]:
-    """A ``--paced`` argument: comma-separated names of `PACES` (an argparse error listing them otherwise)."""
-    try:
-        return check_paces([name.strip() for name in text.split(",") if name.strip()])
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-
-
-def _exponents_arg(text: str) -> tuple[float, ...]:
-    """A ``--pace-grid`` argument: comma-separated exponents > 0, increasing."""
-    try:
-        return check_exponents([float(v) for v in text.split(",")])
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _check_timeline_arg(parser: argparse.ArgumentParser, args: argparse.Namespace,
@@ -460,192 +371,9 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          timeline=args.timeline[0] if args.timeline else None,
                          timeline_segments=args.timeline[1] if args.timeline else None,
                          continuation=args.continuation, hold_target=args.hold_target,
-                         share_matched=args.share_matched, stitching=args.stitching, paces=args.paced,
+                         share_matched=args.share_matched, stitching=args.stitching,
+                         rotation_projection=args.rotation_projection, paces=args.paced,
                          pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences)
-
-
-@dataclass(frozen=True)
-class Instrument:
-    """One transition instrument of the command line: the classifier, where it came from, its held-out accuracy."""
-
-    classifier: MotionClassifier
-    folder: Path | None
-    held_out: dict | None = None  # known already when trained or cached here (`cached_classifier`)
-    reused: bool | None = None  # whether a model's own classifier came from its cache (None: not one of those)
-
-
-@dataclass(frozen=True)
-class CompareInputs:
-    """What `main` checked and loaded before the expensive work: the model, its own data, the instruments."""
-
-    loaded: PretrainedModel
-    split: SplitWindows
-    classifier: Instrument
-    fine: Instrument | None
-
-
-def check_compare_classes(split: SplitWindows, cover: Sequence[str], model_dir: str | Path,
-                          share_matched: bool = False) -> None:
-    """Refuse data whose held-out split cannot give the comparison's ground truth, before any generation.
-
-    Every compared class (`cover`: the source and the targets) needs two held-out windows (the two disjoint GT
-    draws); with `share_matched`, every class of the model needs one (the matched draws may take any class).
-
-    Raises:
-        ValueError: naming each such class, its sequences and windows in both splits and what to do.
-    """
-    counts = split.summary.counts
-    needs = {name: 2 for name in cover}
-    if share_matched:
-        needs = {**dict.fromkeys(split.classes, 1), **needs}
-    problems = []
-    for name, need in needs.items():
-        test, train = counts["test"][name], counts["train"][name]
-        if test["windows"] < need:
-            problems.append(f"class {name!r} has {_count(test['windows'], 'held-out window')} (from "
-                            f"{_count(test['sequences'], 'held-out sequence')}; training has "
-                            f"{_count(train['sequences'], 'sequence')}, {_count(train['windows'], 'window')}) and "
-                            f"needs at least {need}")  # fmt: skip
-    if problems:
-        why = ("the ground truth is two disjoint draws of each compared class's held-out windows"
-               + (", and --share-matched draws from every class" if share_matched else ""))
-        raise ValueError(f"the data of the model in {model_dir} cannot score this comparison: {'; '.join(problems)} "
-                         f"({why}). Leave such a class out (--source, --target), or give it more or longer sequences "
-                         "(the split holds out a fifth of each class's sequences, at least one of two) and retrain "
-                         "the model on that data")  # fmt: skip
-
-
-def _count(number: int, noun: str) -> str:
-    """``1 window``, ``3 windows``."""
-    return f"{number} {noun}{'' if number == 1 else 's'}"
-
-
-def _check_instrument(classifier: MotionClassifier, needed: Sequence[str], data_classes: Sequence[str],
-                      option: str, folder: Path | None, share_matched: bool) -> None:
-    """Refuse a loaded classifier that does not know the compared classes (or, for --share-matched, the data's)."""
-    unknown = [name for name in needed if name not in classifier.classes]
-    if unknown:
-        raise ValueError(f"{option}: the classifier in {folder} does not know the class(es) {unknown} (it knows "
-                         f"{list(classifier.classes)}): pass one trained on the model's classes, or leave {option} "
-                         "out to train one on the model's training split")  # fmt: skip
-    foreign = [name for name in classifier.classes if name not in data_classes]
-    if share_matched and foreign:
-        raise ValueError(f"{option}: --share-matched draws data of every class the classifier in {folder} reads, "
-                         f"and the model's data has no {foreign}: pass a classifier of the model's classes")
-
-
-def prepare(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel,
-            say: Callable[[str], None]) -> CompareInputs:
-    """Everything `compare` needs, every check done before the expensive work (the classifiers' training).
-
-    The ground truth is the held-out split of the model's own data (`dpa_edge.data.load_model_windows`: the data
-    its ``training.json`` records, or ``--aist-dir`` / ``--amass-dir`` / ``--humanml3d-index``). The transition
-    instruments: ``--classifier`` / ``--fine-classifier`` folders, else the shipped ones when they fit the model,
-    else classifiers trained on the model's training split and cached in the model folder
-    (`dpa_edge.classifier.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
-    model's folder is never written).
-
-    Raises:
-        ValueError, OSError: what is wrong (an unknown class, too few held-out windows, the data), named.
-    """
-    model, classes, directory = loaded.model, loaded.classes, Path(loaded.directory)
-    length = model.config.seq_len
-    try:
-        pairs = transition_pairs(classes, config.source, config.targets)
-    except ValueError as error:
-        raise ValueError(f"--source / --target: {error} (the model in {directory})") from None
-    cover = list(dict.fromkeys([pairs[0][0]] + [t for _, t in pairs]))
-    needed = list(dict.fromkeys(cover + list(config.timeline or ())))
-    use_fine = args.fine_classifier is None or str(args.fine_classifier).lower() != NO_FINE
-    if use_fine and not 1 <= args.fine_frames <= length:
-        raise ValueError(f"--fine-frames must be 1 .. the model's segment length {length}, got {args.fine_frames}")
-    split = load_model_windows(directory, args.aist_dir, args.amass_dir, args.humanml3d_index, progress=say)
-    if split.summary.window != length:
-        raise ValueError(f"the model in {directory} has {length}-frame segments but its data record cuts "
-                         f"{split.summary.window}-frame windows: its training.json does not belong to it")
-    say(split.summary.table())
-    for warning in split.summary.warnings():
-        say(f"warning: {warning}")
-    check_compare_classes(split, cover, directory, config.share_matched)
-    shipped_model = directory.resolve() == DEFAULT_MODEL_DIR.resolve()
-    folder, fine_folder, use_fine = classifier_folders(args.classifier, args.fine_classifier, args.fine_frames,
-                                                       length, classes, None if shipped_model else directory)
-    state = process_state()
-    data = None if split.spec is None else split.spec.to_dict()
-    wanted = [("--classifier", folder, None, args.classifier is not None)]
-    if use_fine:
-        wanted.append(("--fine-classifier", fine_folder, args.fine_frames, args.fine_classifier is not None))
-    instruments: dict[str, Instrument] = {}
-    for option, path, frames, given in wanted:  # the saved ones first: checked before any training
-        shipped = path in (DEFAULT_CLASSIFIER_DIR, DEFAULT_FINE_CLASSIFIER_DIR)
-        if path is not None and (shipped or given) and (path / "config.json").is_file():
-            try:
-                classifier = load_classifier(path, frames=frames)
-            except ValueError as error:
-                raise ValueError(f"{option}: {error}") from None
-            _check_instrument(classifier, needed, classes, option, path, config.share_matched)
-            instruments[option] = Instrument(classifier, path)
-    untrained = [n for n in needed if split.summary.counts["train"][n]["windows"] == 0]
-    if untrained and len(instruments) < len(wanted):
-        raise ValueError(f"class(es) {untrained} have no training window in the model's data (the table above): the "
-                         "transition classifier trained on that split cannot learn them; give the data the model was "
-                         "trained on, a --classifier that knows them, or leave them out (--source, --target)")
-    with state.main_process_first():  # several processes: the others reuse what the main one cached
-        for option, path, frames, _ in wanted:  # the model's own: cached in its folder (or trained, not saved)
-            if option not in instruments:
-                classifier, record = cached_classifier(path, split.train, split.test, data=data, frames=frames,
-                                                       save=state.is_main_process, report=say)  # fmt: skip
-                instruments[option] = Instrument(classifier, path, record["held_out"], record["reused"])
-    return CompareInputs(loaded, split, instruments["--classifier"], instruments.get("--fine-classifier"))
-
-
-def model_instrument(loaded: PretrainedModel, aist_dir: str | None = None, amass_dir: str | None = None,
-                     humanml3d_index: str | None = None, *, frames: int | None = None,
-                     report: Callable[[str], None] | None = None) -> Instrument:
-    """The transition classifier `main` uses for a model, for other commands (``dpa-motion calibrate``) to share.
-
-    The shipped one when it knows the model's classes and window, else the one cached in the model folder
-    (``classifier``, ``classifier_<frames>f``), trained there now on the model's own training split if it is
-    missing or was trained on other data (`cached_classifier`; the folders replace the recorded ones as in
-    `dpa_edge.data.load_model_windows`).
-
-    Args:
-        loaded: the model (`dpa_edge.cli.load_motion_model`).
-        aist_dir: AIST++'s motions folder, if it moved (default: the model's record).
-        amass_dir: the AMASS folder, likewise.
-        humanml3d_index: HumanML3D's index.csv, likewise.
-        frames: the fine instrument's window; None: the full-window classifier (the model's segment length).
-        report: called with a line on what was loaded or trained and its held-out accuracy.
-    """
-    directory, length = Path(loaded.directory), loaded.model.config.seq_len
-    if frames is not None and not 1 <= frames <= length:
-        raise ValueError(f"`frames` must be 1 .. the model's segment length {length}, got {frames}")
-    shipped_model = directory.resolve() == DEFAULT_MODEL_DIR.resolve()
-    folders = classifier_folders(None, None, DEFAULT_FINE_FRAMES if frames is None else frames, length,
-                                 loaded.classes, None if shipped_model else directory)  # fmt: skip
-    folder = folders[0] if frames is None else folders[1]
-    if folder in (DEFAULT_CLASSIFIER_DIR, DEFAULT_FINE_CLASSIFIER_DIR):
-        return Instrument(load_classifier(folder, frames=frames), folder)
-    split = load_model_windows(directory, aist_dir, amass_dir, humanml3d_index, progress=report)
-    data = None if split.spec is None else split.spec.to_dict()
-    state = process_state()
-    with state.main_process_first():
-        classifier, record = cached_classifier(folder, split.train, split.test, data=data, frames=frames,
-                                               save=state.is_main_process, report=report)  # fmt: skip
-    return Instrument(classifier, folder, record["held_out"], record["reused"])
-
-
-def _instrument_config(name: str, instrument: Instrument | None, test: WindowSet) -> dict:
-    """The JSON's record of one instrument: its folder, whether it was cached, its held-out accuracy."""
-    if instrument is None:
-        return {}
-    classifier = instrument.classifier
-    held_out = instrument.held_out
-    if held_out is None:
-        windows = test if name == "classifier" else cut_windows(test, classifier.config.window)
-        held_out = held_out_accuracy(classifier, windows)
-    return {f"{name}_held_out": held_out, f"{name}_dir": None if instrument.folder is None else str(instrument.folder),
-            f"{name}_reused": instrument.reused}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -676,14 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                       config, None if inputs.fine is None else inputs.fine.classifier, calibration, say)
     if not is_main:
         return 0
-    results["config"].update({
-        "model_dir": str(loaded.directory), "data": None if inputs.split.spec is None else inputs.split.spec.to_dict(),
-        "gt_data": "the held-out split of the model's own data (config.data)",
-        "held_out_windows": inputs.split.summary.windows("test"),
-        "train_windows": inputs.split.summary.windows("train"),
-        **_instrument_config("classifier", inputs.classifier, gt_windows),
-        **_instrument_config("fine_classifier", inputs.fine, gt_windows),
-    })
+    results["config"].update(inputs_record(inputs))
     if "paced" in results:
         print("## The paper's Table 1 protocol (per-window FID against class-balanced held-out windows)\n")
     print(format_table(results))
@@ -699,24 +420,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in paths:
             say(f"wrote {path}")
     return 0
-
-
-def paced_calibration(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel) -> Calibration:
-    """The model folder's calibration for ``--paced``, checked before any data is read or classifier trained.
-
-    Raises:
-        ValueError: ``--fine-classifier none`` (the pace's instrument), compared pairs the file cannot pace.
-        FileNotFoundError: the folder has no calibration (the message says how to make one).
-    """
-    if args.fine_classifier is not None and str(args.fine_classifier).lower() == NO_FINE:
-        raise ValueError(f"--paced reads the pace with the fine instrument: leave out --fine-classifier {NO_FINE}")
-    calibration = load_calibration(loaded)
-    try:
-        pairs = transition_pairs(loaded.classes, config.source, config.targets)
-    except ValueError as error:
-        raise ValueError(f"--source / --target: {error} (the model in {loaded.directory})") from None
-    check_calibration_pairs(calibration, pairs, str(calibration_path(loaded.directory)))
-    return calibration
 
 
 if __name__ == "__main__":

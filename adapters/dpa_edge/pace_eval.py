@@ -32,11 +32,14 @@ pace) and how real it is on the way (the realism):
   acceleration and jerk statistics; the class-balanced FIDs as ``fid_k_balanced`` / ``fid_m_balanced``.
 
 `run_paced` returns the JSON's ``paced`` (``{pace: {method: scores}}``) and ``paced_config`` (the knobs chosen,
-the tuning measurements, the instruments, the Ground Truth's own foot sliding and motion statistics).
+the tuning measurements, the instruments, the Ground Truth's own foot sliding and motion statistics). Its inputs are
+checked before any generation (`check_paced_inputs` in `dpa_edge.evaluate.compare`; on the command line
+`paced_calibration`, the model folder's calibration), its options added by `add_paced_options`.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
 from collections.abc import Sequence
@@ -47,11 +50,12 @@ import numpy as np
 import torch
 
 from dpa_edge import metrics
-from dpa_edge.classifier import MotionClassifier, rise_length, sequence_probabilities, window_positions
+from dpa_edge.calibration import calibration_path, load_calibration
+from dpa_edge.classifier import NO_FINE, MotionClassifier, rise_length, sequence_probabilities, window_positions
 from dpa_edge.eval_generation import Generation, generate, process_state
 from dpa_edge.eval_scoring import record_clips, score_method, window_features
 from dpa_edge.methods import MDPA_METHODS, SCHEDULE_METHODS, make_guidance
-from dpa_edge.protocol import ground_truth_draws
+from dpa_edge.protocol import ground_truth_draws, transition_pairs
 from dpa_edge.representation import FPS
 from dpa_guidance import ScheduleGuidance
 from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, Calibration, isotonic_regression, power_profile
@@ -60,11 +64,12 @@ from dpa_guidance.schedules import get_schedule, knot_schedule
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
     from dpa_edge.evaluate import CompareConfig
+    from dpa_edge.pretrained import PretrainedModel
 
 __all__ = ["CONTRACT_KEYS", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
-           "TUNING_SEED_OFFSET", "WarpedSchedule", "check_calibration_pairs", "check_exponents", "check_paces",
-           "choose_knob", "family_guidance", "knob_grid", "pace_axis", "pace_estimate", "run_paced", "step_weights",
-           "target_curves"]
+           "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options", "check_calibration_pairs", "check_exponents",
+           "check_paced_inputs", "check_paces", "choose_knob", "family_guidance", "knob_grid", "pace_axis",
+           "pace_estimate", "paced_calibration", "run_paced", "step_weights", "target_curves"]
 
 PACES = {"fast": 1 / 3, "medium": 1 / 2, "slow": 2 / 3}
 """The paces of the scorecard: the crossing each requests (on the pace axis, module docstring)."""
@@ -421,3 +426,69 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
     }
     return paced, described
 
+
+
+# ------------------------------------------------------------------- the scorecard's inputs (`compare`, its CLI)
+
+
+def check_paced_inputs(fine_classifier: MotionClassifier | None, calibration: Calibration | None,
+                       pairs: Sequence[tuple[str, str]]) -> None:
+    """Refuse `dpa_edge.evaluate.compare`'s ``paces`` without the fine instrument or a calibration of every pair."""
+    if fine_classifier is None:
+        raise ValueError("the scorecard at a pace (`paces`) reads the pace with the fine instrument: give "
+                         "`fine_classifier`")
+    if calibration is None:
+        raise ValueError("the scorecard at a pace (`paces`) needs the model's calibration (dpa-motion calibrate "
+                         "--model DIR): give `calibration`")
+    check_calibration_pairs(calibration, pairs, "the calibration")
+
+
+def paced_calibration(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel) -> Calibration:
+    """The model folder's calibration for ``--paced``, checked before any data is read or classifier trained.
+
+    Raises:
+        ValueError: ``--fine-classifier none`` (the pace's instrument), compared pairs the file cannot pace.
+        FileNotFoundError: the folder has no calibration (the message says how to make one).
+    """
+    if args.fine_classifier is not None and str(args.fine_classifier).lower() == NO_FINE:
+        raise ValueError(f"--paced reads the pace with the fine instrument: leave out --fine-classifier {NO_FINE}")
+    calibration = load_calibration(loaded)
+    try:
+        pairs = transition_pairs(loaded.classes, config.source, config.targets)
+    except ValueError as error:
+        raise ValueError(f"--source / --target: {error} (the model in {loaded.directory})") from None
+    check_calibration_pairs(calibration, pairs, str(calibration_path(loaded.directory)))
+    return calibration
+
+
+def add_paced_options(parser: argparse.ArgumentParser) -> None:
+    """`dpa-motion compare`'s scorecard options: ``--paced``, ``--pace-tuning-sequences``, ``--pace-grid``."""
+    paced = parser.add_argument_group(
+        "the scorecard at a chosen pace", "every method family set to each pace by its own knob (chosen on tuning "
+        "seeds), scored on the rows' seeds with share-matched FIDs, seams and foot sliding (the JSON's \"paced\"); "
+        "needs the model folder's calibration.json (dpa-motion calibrate) and the fine instrument")
+    paced.add_argument("--paced", nargs="?", const=",".join(PACES), type=_paces_arg, metavar="PACE,PACE,...",
+                       help=f"run the scorecard at these paces (default, when given without a value: all of "
+                            f"{', '.join(f'{n} = crossing at {v:.3g}' for n, v in PACES.items())})")
+    paced.add_argument("--pace-tuning-sequences", type=int, metavar="N",
+                       help="tuning sequences per knob value (default 2 per transition pair; their seeds are disjoint "
+                            "from the scored ones)")
+    paced.add_argument("--pace-grid", type=_exponents_arg, default=DEFAULT_EXPONENTS, metavar="A,A,...",
+                       help="the warp exponents the continuous knobs are tuned over (default 0.35 .. 2.83, a factor "
+                            "sqrt(2) apart)")
+
+
+def _paces_arg(text: str) -> tuple[str, ...]:
+    """A ``--paced`` argument: comma-separated names of `PACES` (an argparse error listing them otherwise)."""
+    try:
+        return check_paces([name.strip() for name in text.split(",") if name.strip()])
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _exponents_arg(text: str) -> tuple[float, ...]:
+    """A ``--pace-grid`` argument: comma-separated exponents > 0, increasing."""
+    try:
+        return check_exponents([float(v) for v in text.split(",")])
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
