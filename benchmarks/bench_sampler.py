@@ -9,9 +9,11 @@ conditional and the unconditional pass of every segment in one model call of 2 B
 the state hard-copied onto the next segment's head, ``x_k+1[:o] <- x_k[L-o:]``). M-DPA needs 3 K - 2 segment
 passes per step where two-pass sampling needs 2 K (the pinned first and last segments need two predictions, the
 others three), so the model calls alone bound M-DPA / two-pass at (3K - 2) / (2K). It prints the fastest and the
-median wall time of each method, the fraction of it spent outside the model (the sampler's own work, the
-scheduler's step included), and each guidance's time over two-pass sampling beside that bound. It also times the
-solver alone (box QP on prebuilt K x K systems, B = 64, K = 16) and the construction of the system.
+median time of each method, the fraction of it spent outside the model (the sampler's own work, the scheduler's
+step included), each guidance's time over two-pass sampling beside that bound, and the same ratio of the time
+inside the model (what the model calls themselves cost on this CPU). It also times the solver alone (box QP on
+prebuilt K x K systems, B = 64, K = 16) and the construction of the system. ``--clock cpu`` measures the
+process's CPU time instead of wall time: with ``--threads 1`` it does not count the waits of a shared CPU.
 
 ``--mode scaling`` samples the whole sequence with M-DPA (exact) for K = 2 .. 64 at batch 1 and 8, each in a
 fresh process, and prints the wall time and the peak memory it adds (peak RSS over the RSS before sampling), per
@@ -135,7 +137,7 @@ def make_runners(model_fn: TimedModel) -> dict:
     return runners
 
 
-def bench_sampling(repeats: int) -> None:
+def bench_sampling(repeats: int, steps: int = STEPS) -> None:
     torch.manual_seed(0)
     model = TinyDenoiser().eval()
     params = sum(p.numel() for p in model.parameters())
@@ -150,27 +152,31 @@ def bench_sampling(repeats: int) -> None:
         for name in names[r % len(names):] + names[: r % len(names)]:  # alternate, starting one later each round
             model_fn.seconds = 0.0
             start = clock()
-            runners[name](STEPS, r)
+            runners[name](steps, r)
             wall[name].append(clock() - start)
             inside[name].append(model_fn.seconds)
     bound = (3 * SEGMENTS - 2) / (2 * SEGMENTS)
     print(f"model: {params / 1e6:.2f} M parameters; batch {BATCH}, K={SEGMENTS}, L={LENGTH}, overlap {OVERLAP}, "
-          f"D={CHANNELS}, {STEPS} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each, "
+          f"D={CHANNELS}, {steps} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each, "
           f"{'CPU' if clock is time.process_time else 'wall'} time")
     print(f"  ratio: over two-pass sampling (fastest / fastest, median / median); bound (3K-2)/(2K) = {bound:.4f}, "
           f"bound + 5 % = {1.05 * bound:.4f}")
-    print("  outside: the share of a run's wall time spent outside the model (fastest run's; median over runs)")
+    print("  outside: the share of a run's time spent outside the model, i.e. the sampler's own work with the")
+    print("  scheduler's step (fastest run's; median over runs); model ratio: the time inside the model over")
+    print("  two-pass sampling's (fastest; median), what the model calls alone cost against the bound; excess:")
+    print("  ratio / model ratio (fastest), what the sampler's own work adds to it")
     header = (f"  {'method':24s} {'fastest s':>9s} {'median s':>9s} {'outside':>8s} {'median':>7s} "
-              f"{'ratio':>7s} {'median':>7s} {'model-time ratio':>16s}")
+              f"{'ratio':>7s} {'median':>7s} {'model ratio':>11s} {'median':>7s} {'excess':>7s}")
     print(header)
     fastest_ref, median_ref = min(wall[TWO_PASS]), statistics.median(wall[TWO_PASS])
-    model_ref = statistics.median(inside[TWO_PASS])
+    model_fastest_ref, model_median_ref = min(inside[TWO_PASS]), statistics.median(inside[TWO_PASS])
     for name in names:
         best = min(range(repeats), key=lambda i: wall[name][i])
         share = 1 - inside[name][best] / wall[name][best]
         median_share = statistics.median(1 - m / w for m, w in zip(inside[name], wall[name]))
-        ratios = (f"{min(wall[name]) / fastest_ref:7.4f} {statistics.median(wall[name]) / median_ref:7.4f} "
-                  f"{statistics.median(inside[name]) / model_ref:16.4f}")
+        ratio, model_ratio = min(wall[name]) / fastest_ref, min(inside[name]) / model_fastest_ref
+        ratios = (f"{ratio:7.4f} {statistics.median(wall[name]) / median_ref:7.4f} {model_ratio:11.4f} "
+                  f"{statistics.median(inside[name]) / model_median_ref:7.4f} {ratio / model_ratio:7.4f}")
         print(f"  {name:24s} {min(wall[name]):9.3f} {statistics.median(wall[name]):9.3f} {100 * share:7.2f}% "
               f"{100 * median_share:6.2f}% {ratios}")
 
@@ -227,6 +233,8 @@ def scaling_one(num_segments: int, batch: int, steps: int, repeats: int) -> dict
                                root_channels=(4, 5, 6))
     kwargs = dict(num_segments=num_segments, batch_size=batch, feature_dim=CHANNELS, guidance=ControlEnergyGuidance(),
                   num_inference_steps=steps, progress=False)
+    sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), **{**kwargs, "num_segments": 2,
+                                                                          "num_inference_steps": 1})  # warm-up
     before = _rss_mb()
     walls, outside = [], []
     for r in range(repeats):
@@ -267,7 +275,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="wall time (default) or the process's CPU time (use with --threads 1 on a shared CPU)")
-    parser.add_argument("--steps", type=int, default=4, help="--mode scaling: DDIM steps (default %(default)s)")
+    parser.add_argument("--steps", type=int, default=None, help=f"DDIM steps (default {STEPS}; --mode scaling: 4)")
     parser.add_argument("--segments", type=int, default=SEGMENTS, help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -276,12 +284,12 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.mode == "scaling-one":
-        print(json.dumps(scaling_one(args.segments, args.batch, args.steps, args.repeats or 1)))
+        print(json.dumps(scaling_one(args.segments, args.batch, args.steps or 4, args.repeats or 1)))
     elif args.mode == "scaling":
-        bench_scaling(args.steps, args.repeats or 1, args.threads, args.clock)
+        bench_scaling(args.steps or 4, args.repeats or 1, args.threads, args.clock)
     else:
         bench_solver()
-        bench_sampling(args.repeats or 5)
+        bench_sampling(args.repeats or 5, args.steps or STEPS)
 
 
 if __name__ == "__main__":

@@ -38,21 +38,22 @@ linear).
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from diffusers.configuration_utils import register_to_config
 
-from .guidance import DEFAULT_ENERGY_WEIGHTING, ControlEnergyGuidance, ScheduleGuidance
+from .guidance import ControlEnergyGuidance, ScheduleGuidance
 from .sampling import LongRangeSampler
 from .schedules import CALIBRATED_SCHEDULE, cosine_schedule, knot_schedule, linear_schedule, piecewise_linear
-from .stitching import DEFAULT_BLEND_WINDOW
 from .timeline import resolve_positions
 
 __all__ = [
@@ -548,7 +549,75 @@ def _profile(profile: Profile) -> str | tuple[float, ...]:
 # ---------------------------------------------------------------------------------------------- the guider
 
 
-class CalibratedGuidance(ScheduleGuidance):
+def _with_arguments_of(parent: type) -> Callable[[Callable], Callable]:
+    """Decorate a guider's ``__init__(self, <own arguments>, *, <overrides>, **options)`` to take `parent`'s too.
+
+    Its signature, which diffusers' ``register_to_config`` reads both to register the configuration and (in
+    ``from_config``) to rebuild it, is the own arguments, then `parent`'s by keyword in `parent`'s order, with the
+    keyword-only ones that the subclass declares (another default, a fixed value) in their place. A call is checked
+    against it and reaches ``__init__`` with every argument, defaults included, so that ``options`` hands the parent
+    its whole argument list: that list is written once, in the parent.
+    """
+    inherited = list(inspect.signature(parent.__init__).parameters.values())[1:]
+
+    def decorate(init: Callable) -> Callable:
+        own = inspect.signature(init).parameters
+        overrides = {name: p for name, p in own.items() if p.kind is p.KEYWORD_ONLY}
+        params = [p for p in own.values() if p.kind is p.POSITIONAL_OR_KEYWORD]
+        params += [overrides.pop(p.name, p.replace(kind=p.KEYWORD_ONLY)) for p in inherited]
+        if overrides:
+            raise TypeError(f"{init.__qualname__} overrides arguments {sorted(overrides)} that "
+                            f"{parent.__name__} does not take.")
+        signature = inspect.Signature(params)
+
+        @functools.wraps(init)
+        def init_with_arguments(self, *args, **kwargs):
+            try:
+                bound = signature.bind(self, *args, **kwargs)
+            except TypeError as error:
+                raise TypeError(f"{init.__qualname__}() {error}") from None
+            bound.apply_defaults()
+            init(*bound.args, **bound.kwargs)
+
+        init_with_arguments.__signature__ = signature
+        return init_with_arguments
+
+    return decorate
+
+
+def _configured_pace(response_weights: Sequence[float], response_progress: Sequence[float],
+                     profile: Profile) -> CalibratedSchedule:  # fmt: skip
+    """The `CalibratedSchedule` of a pace guider's configuration entries."""
+    return CalibratedSchedule(tuple(response_weights), tuple(response_progress),
+                              profile if isinstance(profile, str) else tuple(profile))
+
+
+_Paced = TypeVar("_Paced", bound="_PacedGuider")
+
+
+class _PacedGuider:
+    """What the two pace guiders share: a `CalibratedSchedule` held in the configuration (response and profile)."""
+
+    _pace: CalibratedSchedule
+
+    def _register_pace(self, pace: CalibratedSchedule, **entries: Any) -> None:
+        """Keep `pace` and write it (and `entries`) into the configuration in its stored form."""
+        self._pace = pace
+        self.register_to_config(**entries, response_weights=list(pace.weights), response_progress=list(pace.progress),
+                                profile=pace.profile if isinstance(pace.profile, str) else list(pace.profile))
+
+    @classmethod
+    def from_schedule(cls: type[_Paced], pace: CalibratedSchedule, **options: Any) -> _Paced:
+        """The guider of a `CalibratedSchedule`; `options` are the other arguments (guidance_scale, lam, ...)."""
+        return cls(response_weights=pace.weights, response_progress=pace.progress, profile=pace.profile, **options)
+
+    @property
+    def pace(self) -> CalibratedSchedule:
+        """The calibrated schedule of the requested profile (the schedule run, or the prior's reference)."""
+        return self._pace
+
+
+class CalibratedGuidance(_PacedGuider, ScheduleGuidance):
     """The calibrated schedule as a guider: :class:`ScheduleGuidance` running `CalibratedSchedule`.
 
     Its configuration holds the pair's response and the profile, so it saves, loads and copies (``new``) like
@@ -558,57 +627,30 @@ class CalibratedGuidance(ScheduleGuidance):
         response_weights: (G,) the calibration grid, from 0 to 1.
         response_progress: (G,) the pair's perceived progress (`Calibration.progress`).
         profile: the requested progress profile (a name of `PROFILES` or values).
-        guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing,
-            stitching, blend_window, junction_weight, junction_order: as in :class:`ScheduleGuidance`.
         schedule: always ``"calibrated"`` (kept so that the configuration names the schedule).
+        options: :class:`ScheduleGuidance`'s other arguments (guidance_scale, lam, stitching, ...), by keyword.
     """
 
     @register_to_config
+    @_with_arguments_of(ScheduleGuidance)
     def __init__(
         self,
         response_weights: Sequence[float] = (0.0, 1.0),
         response_progress: Sequence[float] = (0.0, 1.0),
         profile: str | Sequence[float] = DEFAULT_PROFILE,
-        guidance_scale: float | str = 2.0,
-        lam: float = 1.0,
-        energy_weight: float = 1.0,
-        energy_weighting: str = DEFAULT_ENERGY_WEIGHTING,
-        root_alignment: str = "cost",
-        start: float = 0.0,
-        stop: float = 1.0,
-        enabled: bool = True,
-        mixing: str = "cfg",
-        stitching: str = "copy",
-        blend_window: str = DEFAULT_BLEND_WINDOW,
-        junction_weight: float = 0.0,
-        junction_order: int = 1,
+        *,
         schedule: str = CALIBRATED_SCHEDULE,
+        **options: Any,
     ):
         if schedule != CALIBRATED_SCHEDULE:
             raise ValueError(f"a CalibratedGuidance runs the {CALIBRATED_SCHEDULE!r} schedule, got {schedule!r}: "
                              "use ScheduleGuidance for the others.")
-        pace = CalibratedSchedule(tuple(response_weights), tuple(response_progress),
-                                  profile if isinstance(profile, str) else tuple(profile))
-        super().__init__(schedule=pace, guidance_scale=guidance_scale, lam=lam, energy_weight=energy_weight,
-                         energy_weighting=energy_weighting, root_alignment=root_alignment, start=start, stop=stop,
-                         enabled=enabled, mixing=mixing, stitching=stitching, blend_window=blend_window,
-                         junction_weight=junction_weight, junction_order=junction_order)
-        self.register_to_config(schedule=CALIBRATED_SCHEDULE, response_weights=list(pace.weights),
-                                response_progress=list(pace.progress),
-                                profile=pace.profile if isinstance(pace.profile, str) else list(pace.profile))
-
-    @classmethod
-    def from_schedule(cls, pace: CalibratedSchedule, **options: Any) -> CalibratedGuidance:
-        """The guider of a `CalibratedSchedule`; `options` are the other arguments (guidance_scale, lam, ...)."""
-        return cls(response_weights=pace.weights, response_progress=pace.progress, profile=pace.profile, **options)
-
-    @property
-    def pace(self) -> CalibratedSchedule:
-        """The schedule it runs."""
-        return self._schedule
+        pace = _configured_pace(response_weights, response_progress, profile)
+        super().__init__(schedule=pace, **options)
+        self._register_pace(pace, schedule=CALIBRATED_SCHEDULE)
 
 
-class CalibratedControlEnergyGuidance(ControlEnergyGuidance):
+class CalibratedControlEnergyGuidance(_PacedGuider, ControlEnergyGuidance):
     """M-DPA at a requested pace: the paper's objective plus a prior toward the calibrated weights (module docstring).
 
     Per step it solves ``min_w J(w) + prior_weight * sum_k (w_k - w_ref_k)^2`` with the configured solver
@@ -623,71 +665,34 @@ class CalibratedControlEnergyGuidance(ControlEnergyGuidance):
         response_weights: (G,) the calibration grid, from 0 to 1.
         response_progress: (G,) the pair's perceived progress (`Calibration.progress`).
         profile: the requested progress profile (a name of `PROFILES` or values).
-        prior_weight: the prior's weight (default `DEFAULT_PACE_PRIOR_WEIGHT`; 0: the trust region alone keeps
-            the pace).
         init: ``"reference"`` (default) or an init of ControlEnergyGuidance.
         reference_schedule: always ``"calibrated"`` (kept so that the configuration names the reference).
-        guidance_scale, lam, energy_weight, energy_weighting, solver, trust_region, warm_start, bounds,
-            root_alignment, pin_weight, adam_steps, adam_lr, start, stop, enabled, mixing, stitching, blend_window,
-            junction_weight, junction_order: as in :class:`~dpa_guidance.guidance.ControlEnergyGuidance`.
+        prior_weight: the prior's weight (default `DEFAULT_PACE_PRIOR_WEIGHT`; 0: the trust region alone keeps
+            the pace).
+        options: :class:`~dpa_guidance.guidance.ControlEnergyGuidance`'s other arguments (guidance_scale, lam,
+            solver, trust_region, stitching, ...), by keyword.
     """
 
     @register_to_config
+    @_with_arguments_of(ControlEnergyGuidance)
     def __init__(
         self,
         response_weights: Sequence[float] = (0.0, 1.0),
         response_progress: Sequence[float] = (0.0, 1.0),
         profile: str | Sequence[float] = DEFAULT_PROFILE,
-        guidance_scale: float | str = 2.0,
-        lam: float = 1.0,
-        energy_weight: float = 1.0,
-        energy_weighting: str = DEFAULT_ENERGY_WEIGHTING,
-        solver: str = "exact",
-        trust_region: float | None = 0.2,
+        *,
         init: str = PACE_INIT,
-        warm_start: bool = False,
-        bounds: tuple[float, float] = (0.0, 1.0),
         reference_schedule: str = CALIBRATED_SCHEDULE,
-        root_alignment: str = "cost",
-        pin_weight: float | None = None,
         prior_weight: float = DEFAULT_PACE_PRIOR_WEIGHT,
-        adam_steps: int = 20,
-        adam_lr: float = 0.01,
-        start: float = 0.0,
-        stop: float = 1.0,
-        enabled: bool = True,
-        mixing: str = "cfg",
-        stitching: str = "copy",
-        blend_window: str = DEFAULT_BLEND_WINDOW,
-        junction_weight: float = 0.0,
-        junction_order: int = 1,
+        **options: Any,
     ):
         if reference_schedule != CALIBRATED_SCHEDULE:
             raise ValueError(f"a CalibratedControlEnergyGuidance's reference is the {CALIBRATED_SCHEDULE!r} schedule, "
                              f"got {reference_schedule!r}: use ControlEnergyGuidance for a named reference.")
-        pace = CalibratedSchedule(tuple(response_weights), tuple(response_progress),
-                                  profile if isinstance(profile, str) else tuple(profile))
-        super().__init__(guidance_scale=guidance_scale, lam=lam, energy_weight=energy_weight,
-                         energy_weighting=energy_weighting, solver=solver, trust_region=trust_region,
-                         init="ramp" if init == PACE_INIT else init, warm_start=warm_start, bounds=bounds,
-                         reference_schedule="linear", root_alignment=root_alignment, pin_weight=pin_weight,
-                         prior_weight=prior_weight, adam_steps=adam_steps, adam_lr=adam_lr, start=start, stop=stop,
-                         enabled=enabled, mixing=mixing, stitching=stitching, blend_window=blend_window,
-                         junction_weight=junction_weight, junction_order=junction_order)
-        self._pace = pace
-        self.register_to_config(reference_schedule=CALIBRATED_SCHEDULE, init=init,
-                                response_weights=list(pace.weights), response_progress=list(pace.progress),
-                                profile=pace.profile if isinstance(pace.profile, str) else list(pace.profile))
-
-    @classmethod
-    def from_schedule(cls, pace: CalibratedSchedule, **options: Any) -> CalibratedControlEnergyGuidance:
-        """The guider of a `CalibratedSchedule`; `options` are the other arguments (lam, prior_weight, solver, ...)."""
-        return cls(response_weights=pace.weights, response_progress=pace.progress, profile=pace.profile, **options)
-
-    @property
-    def pace(self) -> CalibratedSchedule:
-        """The calibrated schedule of the requested profile: the prior's reference."""
-        return self._pace
+        pace = _configured_pace(response_weights, response_progress, profile)
+        super().__init__(init="ramp" if init == PACE_INIT else init, reference_schedule="linear",
+                         prior_weight=prior_weight, **options)
+        self._register_pace(pace, reference_schedule=CALIBRATED_SCHEDULE, init=init)
 
     def reference_weights(self, num_segments: int, *, pins: Mapping[int, float] | None = None,
                           positions: torch.Tensor | None = None, **like) -> torch.Tensor:

@@ -492,11 +492,11 @@ class _ModelBatch:
                                for mask, c in zip(masks, (conds.null, conds.source, conds.target))])
         self.suspect = not conds.per_sample and B > 1 and self.cond.dim() > 1 and self.cond.shape[1] == B
         # Where each segment's A and T sit in the output: its own row, else the other prediction's row.
-        n_source = int(need_source.sum()) * B
+        k_source, k_target = int(need_source.sum()), int(need_target.sum())
         source_row = torch.full((B, K), -1, dtype=torch.long)
         target_row = torch.full((B, K), -1, dtype=torch.long)
-        source_row[:, need_source] = B * K + torch.arange(n_source).reshape(B, -1)
-        target_row[:, need_target] = B * K + n_source + torch.arange(len(rows[2])).reshape(B, -1)
+        source_row[:, need_source] = B * K + torch.arange(B * k_source).reshape(B, k_source)
+        target_row[:, need_target] = B * (K + k_source) + torch.arange(B * k_target).reshape(B, k_target)
         source_row = torch.where(need_source, source_row, target_row)
         target_row = torch.where(need_target, target_row, source_row)
         self.source, self.target = (_as_slice(r.reshape(-1), device) for r in (source_row, target_row))

@@ -30,3 +30,11 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    """A tiny `dpa_edge` model folder (`test_edge_export.make_tiny_model_dir`), one per test module."""
+    from test_edge_export import make_tiny_model_dir
+
+    return make_tiny_model_dir(tmp_path_factory.mktemp("model"))

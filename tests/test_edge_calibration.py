@@ -7,9 +7,9 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from test_edge_export import make_tiny_model_dir
+from edge_helpers import run
 
-from dpa_edge import cli, methods
+from dpa_edge import methods
 from dpa_edge.calibration import CALIBRATION_FILE, DEFAULT_GRID, DEFAULT_SAMPLES, load_calibration, pair_seed
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, load_pretrained
 from dpa_guidance import Calibration
@@ -17,17 +17,6 @@ from dpa_guidance.pace import MIN_RESPONSE_SPAN, inverse_response, progress_prof
 
 GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 RESPONSE = (0.01, 0.02, 0.05, 0.6, 0.9)  # read as the source up to w = 1/2, as the shipped model does
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory):
-    return make_tiny_model_dir(tmp_path_factory.mktemp("model"))
-
-
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def weights_sha256(directory):

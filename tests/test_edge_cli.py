@@ -8,21 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_edge_export import CLASSES, make_tiny_model_dir
+from edge_helpers import run
+from test_edge_export import CLASSES
 
 from dpa_edge import cli
 from dpa_edge.export import SUPPORTED_EXTENSIONS
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory):
-    return make_tiny_model_dir(tmp_path_factory.mktemp("model"))
-
-
-def run(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def transition_args(model_dir, out, **overrides):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from edge_helpers import tiny_compare_inputs
 
 from dpa_edge import evaluate
 from dpa_edge.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
@@ -149,12 +150,8 @@ def toy_windows(per_class: int = 8) -> WindowSet:
 
 @pytest.fixture(scope="module")
 def tiny_run():
-    torch.manual_seed(0)
-    model = DanceDecoder(nfeats=139, seq_len=L, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
-                         cond_feature_dim=None, num_classes=len(CLASSES)).eval()
     windows = toy_windows()
-    normalizer = MinMaxNormalizer.fit(motion_to_features(windows.local_rotations, windows.root_positions))
-    classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    model, normalizer, classifier = tiny_compare_inputs(windows)
     config = evaluate.CompareConfig(num_clips=6, num_segments=3, num_inference_steps=2, batch_size=2,
                                     mdpa={"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"})
     return evaluate.compare(model, normalizer, CLASSES, windows, classifier, config)

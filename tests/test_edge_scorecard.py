@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 from diffusers import DDIMScheduler
-from test_edge_evaluate import CLASSES, L, toy_windows
+from edge_helpers import tiny_compare_inputs
+from test_edge_evaluate import CLASSES, toy_windows
 from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import evaluate, metrics
@@ -21,7 +22,6 @@ from dpa_edge.classifier import MotionClassifier, train_classifier
 from dpa_edge.data.windows import WindowSet, cut_windows
 from dpa_edge.eval_generation import make_sampler
 from dpa_edge.methods import make_guidance
-from dpa_edge.model import DanceDecoder
 from dpa_edge.pace_eval import (
     CONTRACT_KEYS,
     PACED_METHODS,
@@ -35,7 +35,7 @@ from dpa_edge.pace_eval import (
 )
 from dpa_edge.protocol import share_matched_draw
 from dpa_edge.report import format_paced_table, plot_pace_frontier, write_json
-from dpa_edge.representation import MinMaxNormalizer, features_to_motion, motion_to_features
+from dpa_edge.representation import features_to_motion
 from dpa_edge.sampling import null_condition
 from dpa_guidance import Calibration, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, CalibratedControlEnergyGuidance
@@ -74,12 +74,8 @@ def own_instrument(model, normalizer, config) -> MotionClassifier:
 
 @pytest.fixture(scope="module")
 def scorecard():
-    torch.manual_seed(0)
-    model = DanceDecoder(nfeats=139, seq_len=L, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
-                         cond_feature_dim=None, num_classes=len(CLASSES)).eval()
     windows = toy_windows()
-    normalizer = MinMaxNormalizer.fit(motion_to_features(windows.local_rotations, windows.root_positions))
-    classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    model, normalizer, classifier = tiny_compare_inputs(windows)
     plain = evaluate.CompareConfig(num_clips=8, num_segments=K, num_inference_steps=2, batch_size=4)
     fine = own_instrument(model, normalizer, plain)
     paced = evaluate.CompareConfig(num_clips=8, num_segments=K, num_inference_steps=2, batch_size=4,

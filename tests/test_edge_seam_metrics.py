@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from edge_helpers import tiny_compare_inputs
 
 from dpa_edge import evaluate, protocol, report
-from dpa_edge.classifier import MotionClassifier, window_positions
+from dpa_edge.classifier import window_positions
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import MinMaxNormalizer, motion_to_features
 from dpa_edge.rotations import axis_angle_to_matrix
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -195,12 +194,8 @@ def toy_windows(per_class: int = 8) -> WindowSet:
 
 @pytest.fixture(scope="module")
 def seam_run():
-    torch.manual_seed(0)
-    model = DanceDecoder(nfeats=139, seq_len=L, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
-                         cond_feature_dim=None, num_classes=len(CLASSES)).eval()
     windows = toy_windows()
-    normalizer = MinMaxNormalizer.fit(motion_to_features(windows.local_rotations, windows.root_positions))
-    classifier = MotionClassifier(classes=CLASSES, hidden=4, window=4).eval()
+    model, normalizer, classifier = tiny_compare_inputs(windows)
     config = evaluate.CompareConfig(num_clips=6, num_segments=3, num_inference_steps=2, batch_size=2,
                                     methods=("linear", "mdpa"), continuation=True)
     return windows, evaluate.compare(model, normalizer, CLASSES, windows, classifier, config)

@@ -10,15 +10,17 @@ For ``x ~ N(mu_w, S)``, z is Gaussian with mean ``(w - 1/2) d2 - b`` and varianc
 the response is ``p(w) = E[sigmoid(z)]``, computed below by Gauss-Hermite quadrature.
 """
 
+import inspect
 import json
 import math
+import re
 
 import numpy as np
 import pytest
 import torch
 from diffusers import DDIMScheduler
 
-from dpa_guidance import CalibratedGuidance, Calibration, LongRangeSampler, ScheduleGuidance
+from dpa_guidance import CalibratedGuidance, Calibration, ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.pace import (
     DEFAULT_PACE_PRIOR_WEIGHT,
     PROFILES,
@@ -361,6 +363,24 @@ def test_mdpa_at_a_pace_saves_loads_and_copies_its_pace(tmp_path):
         CalibratedControlEnergyGuidance(reference_schedule="sine")
     with pytest.raises(ValueError, match="`init` must be one of"):
         CalibratedControlEnergyGuidance(init="middle")
+
+
+def test_the_pace_guiders_take_their_parents_whole_argument_lists():
+    """The parents' arguments, listed once in guidance.py, are the pace guiders' too: what from_config rebuilds."""
+    for guider, parent, own in ((CalibratedGuidance, ScheduleGuidance, {"schedule": "calibrated"}),
+                                (CalibratedControlEnergyGuidance, ControlEnergyGuidance,
+                                 {"init": "reference", "reference_schedule": "calibrated", "prior_weight": 2.5})):
+        parameters = inspect.signature(guider).parameters
+        inherited = inspect.signature(parent).parameters
+        assert list(parameters)[:3] == ["response_weights", "response_progress", "profile"]
+        assert list(parameters)[3:] == list(inherited) and guider._get_init_keys(guider) >= set(inherited)
+        changed = {name: p.default for name, p in parameters.items()
+                   if name not in inherited or p.default != inherited[name].default}  # fmt: skip
+        assert changed == {"response_weights": (0.0, 1.0), "response_progress": (0.0, 1.0), "profile": "linear", **own}
+        config = guider(lam=3.0, stitching="crossfade").config
+        assert (config.lam, config.stitching, config.junction_order) == (3.0, "crossfade", 1)
+        with pytest.raises(TypeError, match=re.escape(f"{guider.__name__}.__init__() got an unexpected keyword")):
+            guider(bogus=1)
 
 
 def test_power_profiles_cross_one_half_where_they_say():

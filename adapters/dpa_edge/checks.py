@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
+from dataclasses import fields
 from typing import Any, TypeVar
 
-__all__ = ["check_choice"]
+__all__ = ["check_choice", "from_fields"]
 
 T = TypeVar("T")
 
@@ -28,3 +29,16 @@ def check_choice(name: str, value: T, choices: Collection[Any]) -> T:
     if not valid:
         raise ValueError(f"`{name}` must be one of {choices!r}, got {value!r}")
     return value
+
+
+def from_fields(cls: type[T], data: Mapping[str, Any]) -> T:
+    """The dataclass `cls` built from `data` (its fields by name); unknown keys are refused with the valid ones.
+
+    Raises:
+        ValueError: ``unknown <cls> fields [...]; valid fields: [...]``.
+    """
+    names = [f.name for f in fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {unknown}; valid fields: {names}")
+    return cls(**data)

@@ -468,7 +468,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         class_id(motion_model, name)
     if classes is not None and len(set(classes)) < 2:
         raise UsageError(f"--classes needs at least 2 different classes, got {args.classes!r}")
-    if args.classifier is None:  # compare's instrument: the shipped one, or one trained on the model's own data
+    shipped = load_classifier(DEFAULT_CLASSIFIER_DIR) if args.classifier is None else None
+    if shipped is not None and set(classes or motion_model.classes) <= set(shipped.classes):
+        classifier, folder = shipped, DEFAULT_CLASSIFIER_DIR
+    elif args.classifier is None:  # compare's instrument for the model: trained on its own data, cached
         from dpa_edge.eval_inputs import model_instrument
 
         try:
@@ -728,9 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--classes", metavar="CLASS,CLASS,...",
                            help="calibrate the ordered pairs of these classes only (default: all the model's)")
     calibrate.add_argument("--classifier", type=Path, metavar="DIR",
-                           help="the instrument (default: compare's: the shipped full-window classifier, "
-                                "dpa_edge/pretrained/classifier, where it knows the model's classes, else the one "
-                                "cached in the model folder, trained there on the model's own data if missing)")
+                           help="the instrument (default: the shipped full-window classifier, "
+                                "dpa_edge/pretrained/classifier, where it knows the classes, else compare's for the "
+                                "model: cached in its folder, trained there on its own data if missing)")
     add_data_options(calibrate)
     add_seed_option(calibrate)
     add_quiet_option(calibrate)

@@ -51,7 +51,7 @@ from diffusers import DDPMScheduler
 from tqdm.auto import tqdm
 
 from dpa_edge.checkpoint import load_model_with_normalizer, save_model_with_normalizer
-from dpa_edge.checks import check_choice
+from dpa_edge.checks import check_choice, from_fields
 from dpa_edge.data import WindowSet, feature_windows, mirror_windows, rotate_heading
 from dpa_edge.data.sources import (
     DataSpec,
@@ -216,11 +216,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """Build a config from `to_dict`'s output; unknown keys are refused with the valid ones."""
-        names = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"unknown TrainConfig fields {unknown}; valid fields: {names}")
-        return cls(**data)
+        return from_fields(cls, data)
 
     def to_json(self, path: str | Path) -> Path:
         """Write the config to a JSON file."""

@@ -20,13 +20,13 @@ import json
 import os
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from dpa_edge.checks import check_choice
+from dpa_edge.checks import check_choice, from_fields
 from dpa_edge.data.loaders import (
     AMASS_MOTION_SUFFIXES,
     find_aist_motions,
@@ -135,11 +135,7 @@ class DataSpec:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DataSpec:
         """A spec from `to_dict`'s output; unknown keys are refused with the valid ones."""
-        names = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"unknown DataSpec fields {unknown}; valid fields: {names}")
-        return cls(**data)
+        return from_fields(cls, data)
 
 
 @dataclass(frozen=True)
