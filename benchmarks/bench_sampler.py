@@ -16,11 +16,13 @@ prebuilt K x K systems, B = 64, K = 16) and the construction of the system. ``--
 process's CPU time instead of wall time: with ``--threads 1`` it does not count the waits of a shared CPU.
 
 ``--mode scaling`` samples the whole sequence with M-DPA (exact) for K = 2 .. 64 at batch 1 and 8, each in a
-fresh process, and prints the wall time and the peak memory it adds (peak RSS over the RSS before sampling), per
-segment too: both should stay flat in K.
+fresh process, and prints the time and the peak memory it adds (peak RSS over the RSS before sampling), per
+segment too, and the time outside the model per segment and step: all should stay flat in K. On a CPU the model's
+own time per sequence grows with the batch it is given (its activations leave the caches); ``--max-batch N``
+splits its calls into chunks of N sequences (`LongRangeSampler`'s ``max_batch_size``).
 
     python benchmarks/bench_sampler.py [--repeats 5] [--threads 2] [--clock wall|cpu]
-    python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2] [--clock wall|cpu]
+    python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2] [--clock wall|cpu] [--max-batch N]
 """
 
 from __future__ import annotations
@@ -225,12 +227,12 @@ def _rss_mb() -> float:
         return int(statm.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def scaling_one(num_segments: int, batch: int, steps: int, repeats: int) -> dict:
-    """One whole-sequence configuration in this process: fastest wall time and the peak RSS sampling added."""
+def scaling_one(num_segments: int, batch: int, steps: int, repeats: int, max_batch: int | None = None) -> dict:
+    """One whole-sequence configuration in this process: fastest time and the peak RSS sampling added."""
     torch.manual_seed(0)
     model_fn = TimedModel(TinyDenoiser().eval())
     sampler = LongRangeSampler(model_fn, make_scheduler(), segment_length=LENGTH, overlap=OVERLAP,
-                               root_channels=(4, 5, 6))
+                               root_channels=(4, 5, 6), max_batch_size=max_batch)
     kwargs = dict(num_segments=num_segments, batch_size=batch, feature_dim=CHANNELS, guidance=ControlEnergyGuidance(),
                   num_inference_steps=steps, progress=False)
     sampler.sample(torch.tensor(0), torch.tensor(1), torch.tensor(-1), **{**kwargs, "num_segments": 2,
@@ -249,11 +251,13 @@ def scaling_one(num_segments: int, batch: int, steps: int, repeats: int) -> dict
     return {"wall": walls[best], "outside": outside[best], "peak_added_mb": peak - before}
 
 
-def bench_scaling(steps: int, repeats: int, threads: int | None, clock_name: str) -> None:
+def bench_scaling(steps: int, repeats: int, threads: int | None, clock_name: str, max_batch: int | None) -> None:
+    chunks = f"model calls of at most {max_batch} sequences" if max_batch else "one model call per step"
     print(f"whole-sequence sampling, M-DPA exact, {steps} DDIM steps, L={LENGTH}, overlap {OVERLAP}, D={CHANNELS}, "
-          f"{threads or torch.get_num_threads()} threads, {clock_name} time; each row a fresh process, fastest of "
-          f"{repeats}")
-    header = (f"  {'B':>2s} {'K':>3s} {'wall s':>8s} {'ms/segment/step':>16s} {'outside model':>14s} "
+          f"{chunks}, {threads or torch.get_num_threads()} threads, {clock_name} time; each row a fresh process, "
+          f"fastest of {repeats}")
+    print("  outside: the time outside the model per segment and step (the sampler's own work and the scheduler's)")
+    header = (f"  {'B':>2s} {'K':>3s} {'time s':>8s} {'ms/segment/step':>16s} {'outside ms':>11s} {'share':>7s} "
               f"{'peak added MB':>14s} {'MB/segment':>11s}")
     print(header)
     for batch in SCALING_BATCHES:
@@ -262,9 +266,12 @@ def bench_scaling(steps: int, repeats: int, threads: int | None, clock_name: str
                        "--batch", str(batch), "--steps", str(steps), "--repeats", str(repeats), "--clock", clock_name]
             if threads:
                 command += ["--threads", str(threads)]
+            if max_batch:
+                command += ["--max-batch", str(max_batch)]
             row = json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout)
-            print(f"  {batch:2d} {num_segments:3d} {row['wall']:8.3f} "
-                  f"{1e3 * row['wall'] / (num_segments * steps):16.2f} {100 * row['outside'] / row['wall']:13.2f}% "
+            per = 1e3 / (num_segments * steps)
+            print(f"  {batch:2d} {num_segments:3d} {row['wall']:8.3f} {per * row['wall']:16.2f} "
+                  f"{per * row['outside']:11.3f} {100 * row['outside'] / row['wall']:6.2f}% "
                   f"{row['peak_added_mb']:14.1f} {row['peak_added_mb'] / num_segments:11.2f}")
 
 
@@ -276,6 +283,8 @@ def main() -> None:
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="wall time (default) or the process's CPU time (use with --threads 1 on a shared CPU)")
     parser.add_argument("--steps", type=int, default=None, help=f"DDIM steps (default {STEPS}; --mode scaling: 4)")
+    parser.add_argument("--max-batch", type=int, default=None, metavar="N",
+                        help="--mode scaling: the sampler's max_batch_size (model calls of at most N sequences)")
     parser.add_argument("--segments", type=int, default=SEGMENTS, help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -284,9 +293,9 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.mode == "scaling-one":
-        print(json.dumps(scaling_one(args.segments, args.batch, args.steps or 4, args.repeats or 1)))
+        print(json.dumps(scaling_one(args.segments, args.batch, args.steps or 4, args.repeats or 1, args.max_batch)))
     elif args.mode == "scaling":
-        bench_scaling(args.steps or 4, args.repeats or 1, args.threads, args.clock)
+        bench_scaling(args.steps or 4, args.repeats or 1, args.threads, args.clock, args.max_batch)
     else:
         bench_solver()
         bench_sampling(args.repeats or 5, args.steps or STEPS)

@@ -150,7 +150,7 @@ def plot_pace_frontier(results: dict, directory: str | Path) -> Path:
             axis.axvline(target, color="grey", linestyle=":", linewidth=0.8)
             axis.annotate(pace, (target, 1.0), xycoords=("data", "axes fraction"), fontsize=7, ha="center",
                           va="bottom", color="grey")
-        axis.set(xlabel="pace: crossing of P(target) = 1/2 (0 = source segment, 1 = target segment)",
+        axis.set(xlabel="pace: where P(target) crosses 1/2\n(0 = source segment, 1 = target segment)",
                  ylabel=f"{name}, share-matched (lower: more real)")
     if axes[0].get_legend_handles_labels()[0]:  # no line where no family reached a finite crossing
         axes[0].legend(fontsize=7)
