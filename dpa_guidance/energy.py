@@ -23,6 +23,7 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 
 from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_scale, x0_state_coefficients
@@ -304,17 +305,25 @@ class MixingProblem:
             packed = torch.cat([g.reshape(self.batch_size, -1) for g in present], dim=1).cpu()
             parts = iter(packed.split([g[0].numel() for g in present], dim=1))
             grams = tuple(None if g is None else next(parts).reshape(g.shape) for g in grams)
-        return self._tridiagonal(*grams)
+        return self._tridiagonal(*(None if g is None else g.numpy() for g in grams))
 
-    def _tridiagonal(self, energy, overlap, junction) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(diag (B, K), off (B, K-1), q (B, K), c (B,))`` of J from the Grams, on their device."""
+    def _tridiagonal(self, energy, overlap, junction) -> tuple:
+        """``(diag (B, K), off (B, K-1), q (B, K), c (B,))`` of J from the Grams, float64 tensors on their device.
+
+        Given NumPy arrays (the host's copy, `_host_system`), NumPy arrays: the small system's few dozen
+        operations cost microseconds there.
+        """
         B, K = self.batch_size, self.num_segments
-        f64 = dict(dtype=torch.float64, device=energy.device)
-        scale = (self.energy_weight * self.energy_scale).to(**f64)[:, None]
+        host = isinstance(energy, np.ndarray)
+        if host:
+            scale, ref, off = self.energy_scale.numpy(), self.w_ref.numpy(), np.zeros((B, K - 1))
+        else:
+            f64 = dict(dtype=torch.float64, device=energy.device)
+            scale, ref, off = self.energy_scale.to(**f64), self.w_ref.to(**f64), torch.zeros(B, K - 1, **f64)
+        scale = (self.energy_weight * scale)[:, None]
         diag = scale * energy[..., 0, 0]
         q = scale * energy[..., 0, 1]
         c = (scale * energy[..., 1, 1]).sum(-1)
-        off = torch.zeros(B, K - 1, **f64)
         pairs = [(weight, gram) for weight, gram in ((self.lam, overlap), (self.junction_weight, junction))
                  if gram is not None and weight > 0]
         if pairs:
@@ -331,10 +340,10 @@ class MixingProblem:
                 q[:, k] -= self.pin_weight * v
                 c = c + self.pin_weight * v * v
         if self.prior_weight > 0:
-            ref = self.w_ref.to(**f64).expand(B, K)
+            ref = ref + 0 * q  # (K,) or (B, K) as (B, K)
             diag = diag + self.prior_weight
             q = q - self.prior_weight * ref
-            c = c + self.prior_weight * ref.pow(2).sum(-1)
+            c = c + self.prior_weight * (ref**2).sum(-1)
         return diag, off, q, c
 
     def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -353,18 +362,17 @@ class MixingProblem:
         prediction P(w) (given, or formed here).
         """
         w = self._check_w(w).to(dtype=torch.float64, device=self.p0.device)
-        one = torch.ones_like(w)
-        v = torch.stack([w, one], dim=-1)  # (B, K, 2)
-        energy = torch.einsum("bki,bkij,bkj->b", v, self._energy_gram, v)
+        gram = self._energy_gram  # [w, 1] G [w, 1]^T per segment, summed
+        energy = (w * (w * gram[..., 0, 0] + 2 * gram[..., 0, 1]) + gram[..., 1, 1]).sum(-1)
         junction = None
         if "_grams" in self.__dict__:
             _, overlap_gram, junction_gram = self._grams
             overlap = torch.zeros_like(energy)
             if overlap_gram is not None:
-                v3 = torch.stack([w[:, :-1], w[:, 1:], one[:, 1:]], dim=-1)  # (B, K-1, 3)
-                overlap = torch.einsum("bki,bkij,bkj->b", v3, overlap_gram, v3)
+                v3 = torch.stack([w[:, :-1], w[:, 1:], torch.ones_like(w[:, 1:])], dim=-1)[..., None]  # (B, K-1, 3, 1)
+                overlap = (v3.mT @ overlap_gram @ v3).sum((1, 2, 3))
                 if junction_gram is not None:
-                    junction = torch.einsum("bki,bkij,bkj->b", v3, junction_gram, v3)
+                    junction = (v3.mT @ junction_gram @ v3).sum((1, 2, 3))
         else:
             overlap, junction = self._boundary_costs(self.mixed(w) if mixed is None else mixed)
         total = _factor(self.energy_weight * self.energy_scale, energy) * energy + self.lam * overlap

@@ -331,7 +331,7 @@ class LongRangeSampler:
         positions = segment_positions(conds.pins, K, dtype=torch.float64)
         L, o = self.segment_length, self.overlap
         self.scheduler.set_timesteps(N)  # every window has the same steps: their levels are read once
-        levels = [scheduler_levels(self.scheduler, i, eta) for i in range(len(self.scheduler.timesteps))]
+        levels = self._step_levels(eta)
         tail, start = None, 0
         with tqdm(total=K, disable=not progress, desc="streaming") as bar:
             while start < K:
@@ -367,13 +367,14 @@ class LongRangeSampler:
         # goes to the device once.
         self.scheduler.set_timesteps(num_inference_steps)
         timesteps = self.scheduler.timesteps
+        levels = self._step_levels(eta) if levels is None else levels
         model_timesteps = timesteps.to(x.device)
         step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
         finite = _FiniteCheck(x.device)
         records = []
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
-            level = scheduler_levels(self.scheduler, i, eta) if levels is None else levels[i]
+            level = levels[i]
             out = self._call_model(batch.inputs(x), model_timesteps[i], batch.cond, i, batch.suspect, finite)
             U, A, T = batch.predictions(out, x.shape)
             prediction, problem, record = guidance.mix(
@@ -402,6 +403,16 @@ class LongRangeSampler:
         finite.finish(timesteps)
         sequence = assemble_segments(x, self.overlap) if assemble else x.new_empty(0)  # a window's is not needed
         return SampleResult(segments=x, sequence=sequence, **stack_records(records))
+
+    def _step_levels(self, eta: float) -> list[StepLevels]:
+        """Every step's noise levels (after ``set_timesteps``), kept while the scheduler, its steps and eta stay."""
+        scheduler = self.scheduler
+        key = (float(eta), scheduler.timesteps.tolist(), getattr(scheduler, "sigmas", torch.empty(0)).tolist())
+        cached = getattr(self, "_levels_cache", None)
+        if cached is None or cached[0] is not scheduler or cached[1] != key:
+            levels = [scheduler_levels(scheduler, i, eta) for i in range(len(scheduler.timesteps))]
+            self._levels_cache = cached = (scheduler, key, levels)
+        return cached[2]
 
     def _denoised(self, prediction: torch.Tensor, x_t: torch.Tensor, level) -> torch.Tensor:
         """The prediction whose x0 estimate went through `denoised_fn` (x0 models: the prediction itself)."""

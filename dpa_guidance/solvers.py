@@ -211,7 +211,7 @@ def solve_exact(
     lower = np.where(hard, w0, lower)
     upper = np.where(hard, w0, upper)
     diag, off, q, _ = problem._host_system
-    w, iterations, residual = _box_qp_tridiagonal(diag.numpy(), off.numpy(), q.numpy(), lower, upper, w0)
+    w, iterations, residual = _box_qp_tridiagonal(diag, off, q, lower, upper, w0)
     info = {"iterations": torch.as_tensor(iterations), "kkt_residual": torch.as_tensor(residual)}
     if trust_region is not None:
         at_edge = ((w <= lower) & (lower > lo)) | ((w >= upper) & (upper < hi))
@@ -248,7 +248,7 @@ def solve_adam(
     if int(steps) > 0:
         hard = (~problem.free_mask()).numpy()
         diag, off, q, _ = problem._host_system
-        w = _adam(diag.numpy(), off.numpy(), q.numpy(), w, hard, (lo, hi), int(steps), float(lr))
+        w = _adam(diag, off, q, w, hard, (lo, hi), int(steps), float(lr))
     w = _to_device(torch.from_numpy(w).to(problem.p0.dtype), problem.p0.device)
     return (w, {"steps": int(steps)}) if return_info else w
 
