@@ -246,7 +246,8 @@ def scaling_one(num_segments: int, batch: int, steps: int, repeats: int, max_bat
                        **kwargs)
         walls.append(clock() - start)
         outside.append(walls[-1] - model_fn.seconds)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KB on Linux
+    with open("/proc/self/status") as status:  # VmHWM: this process's peak (ru_maxrss may carry a parent's)
+        peak = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:")) / 1024
     best = min(range(repeats), key=lambda i: walls[i])
     return {"wall": walls[best], "outside": outside[best], "peak_added_mb": peak - before}
 

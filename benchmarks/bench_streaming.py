@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import inspect
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -103,6 +102,12 @@ def timings(args: argparse.Namespace, configs: list[tuple]) -> dict:
     return out
 
 
+def peak_mb() -> float:
+    """This process's peak resident set, MB (Linux /proc VmHWM: unlike ``ru_maxrss``, not inherited from a parent)."""
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmHWM:")) / 1024
+
+
 def peak_rss(args: argparse.Namespace, config: tuple) -> float:
     """Peak RSS (MB) of a fresh process running ``config`` once."""
     command = [sys.executable, __file__, "--model", args.model, "--threads", str(args.threads), "--peak",
@@ -163,7 +168,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if args.peak:
         run_once(make_sampler(args.model), args.model, tuple(json.loads(args.peak)), 0, time.perf_counter)
-        print(json.dumps({"peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))  # KB on Linux
+        print(json.dumps({"peak_mb": peak_mb()}))
         return
     L, overlap, channels = MODELS[args.model]
     print(f"{args.model} model, L={L}, overlap {overlap}, {channels} channels, {STEPS} DDIM steps, eta 1, batch 1, "

@@ -283,10 +283,14 @@ class MixingProblem:
         _align_roots_(windows, self.root_channels, frame_dim=3)
         rows = windows.reshape(B * (K - 1), 3, -1)
         overlap = torch.bmm(rows, rows.transpose(1, 2)).reshape(B, K - 1, 3, 3).to(torch.float64)
-        factors = torch.ones(B, 1, 3, dtype=torch.float64)
-        factors[:, :, :2] = (self.guidance_scale * scale)[:, None, None]
-        overlap = overlap * _to_device(factors[..., :, None] * factors[..., None, :] / rows.shape[-1],
-                                       overlap.device)
+        f = self.guidance_scale * scale  # dx = x0_scale * s * (B - A): the Gram's first two rows and columns
+        if _is_uniform(f):
+            f = float(f.reshape(-1)[0])
+            factors = torch.tensor([[f * f, f * f, f], [f * f, f * f, f], [f, f, 1.0]], dtype=torch.float64)
+        else:
+            v = torch.stack([f, f, torch.ones_like(f)], dim=-1)  # (B, 3)
+            factors = (v[:, :, None] * v[:, None, :])[:, None]  # (B, 1, 3, 3)
+        overlap = overlap * _to_device(factors / rows.shape[-1], overlap.device)
         junction = None
         if self._has_junction:
             dx = _factor(scale, self.dp) * self.dp
@@ -499,6 +503,12 @@ def _is_one(coef: torch.Tensor) -> bool:
     return bool((coef == 1).all())
 
 
+def _is_uniform(coef: torch.Tensor) -> bool:
+    """Whether a host coefficient holds one value (0-dim, or (B,) all equal)."""
+    flat = coef.reshape(-1)
+    return flat.numel() == 1 or bool((flat == flat[0]).all())
+
+
 def _factor(coef: torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
     """A host coefficient, 0-dim or (B,), ready to multiply ``like`` (B, ...).
 
@@ -506,9 +516,8 @@ def _factor(coef: torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
     copied to the device; else a (B, 1, ...) tensor in ``like``'s dtype on its device (`_to_device`). Either
     way the product is that of the coefficient rounded to ``like``'s dtype.
     """
-    flat = coef.reshape(-1)
-    if flat.numel() == 1 or bool((flat == flat[0]).all()):
-        return float(flat[0])
+    if _is_uniform(coef):
+        return float(coef.reshape(-1)[0])
     return _to_device(coef.to(like.dtype), like.device).reshape(coef.shape + (1,) * (like.dim() - coef.dim()))
 
 

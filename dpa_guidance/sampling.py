@@ -43,6 +43,7 @@ from .conversions import StepLevels, from_x0, is_stochastic, resolve_prediction_
 from .energy import _to_device
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, finish_known, impose_known
+from .solvers import NonFiniteSystem
 from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, overlap_add, stitch_overlaps, stitch_overlaps_
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
@@ -290,9 +291,11 @@ class LongRangeSampler:
                 denoising. A smaller commit looks further ahead and costs more: C = 1 looks W - 1 segments
                 ahead and denoises every segment W times; the default looks one segment ahead (the next
                 segment, whose head is the committed segment's tail, shapes it) at about ``W / (W - 1)`` times
-                the whole sequence's cost. Measured (`benchmarks/bench_streaming.py`; README, "Speed"): the
-                defaults stream at 0.8-1.0 x the whole sequence's throughput, W = 4 with C = 3 at about 0.75 x,
-                C = 1 at W = 4 at about 0.26 x.
+                the whole sequence's cost. Measured (README, "Speed"; `benchmarks/bench_streaming.py`, its
+                transformer): the defaults (W = 6, C = 5) stream at 0.80-1.22 x the whole sequence's throughput
+                over 16-256 segments; at W = 4, C = 3 gives 0.73-0.76 x, C = 2 0.51 x, C = 1 0.24 x. A model
+                whose small batches cost more per sequence needs a larger window (`dpa-motion`'s shipped model:
+                W = 12 for 0.73-0.78 x over 59 segments, W = 16 for 0.84 x).
             batch_size: B.
             feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()``; required).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.
@@ -375,14 +378,19 @@ class LongRangeSampler:
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
             t = timesteps[i]
             level = levels[i]
-            out = self._call_model(batch.inputs(x), model_timesteps[i], batch.cond, i, batch.suspect, finite)
+            out = self._call_model(batch.inputs(x), model_timesteps[i], batch.cond, batch.suspect)
             U, A, T = batch.predictions(out, x.shape)
-            prediction, problem, record = guidance.mix(
-                x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
-                root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
-                previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
-                positions=positions, stitching=self.stitching, blend_window=self.blend_window, prepared=True,
-            )
+            try:
+                prediction, problem, record = guidance.mix(
+                    x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
+                    root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
+                    previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
+                    positions=positions, stitching=self.stitching, blend_window=self.blend_window, prepared=True,
+                )
+            except NonFiniteSystem:  # the exact solver met a NaN: say whose
+                finite.check(out, i, t)
+                raise
+            finite.check(out, i, t, summary=record.energy)
             if self.denoised_fn is not None:
                 prediction = self._denoised(prediction, problem.x_t, level.level)
             if noise_in_step:
@@ -447,11 +455,10 @@ class LongRangeSampler:
             kwargs["generator"] = generator  # the state constraint alone keeps the overlaps
         return kwargs, noise_in_step
 
-    def _call_model(self, x, t, cond, step, suspect_batch_axis=False, finite: _FiniteCheck | None = None
-                    ) -> torch.Tensor:
-        """``model_fn`` on x (N, L, *F) at timestep t (0-dim), chunked by ``max_batch_size``.
+    def _call_model(self, x, t, cond, suspect_batch_axis=False) -> torch.Tensor:
+        """``model_fn`` on x (N, L, *F) at timestep t (0-dim), chunked by ``max_batch_size``, checked for its shape.
 
-        The output is checked for its shape and, by ``finite`` (default: at once), for NaN and inf.
+        NaN and inf are the caller's to check (`_FiniteCheck`).
         """
         n = x.shape[0]
         chunk = self.max_batch_size or n
@@ -462,7 +469,6 @@ class LongRangeSampler:
         if out.shape != x.shape:
             raise ValueError(f"model_fn must return a prediction shaped like x {tuple(x.shape)}, "
                              f"got {tuple(out.shape)}.")
-        (finite or _FiniteCheck(torch.device("cpu"))).check(out, step, t)
         return out.to(x.dtype)
 
     def _call_chunk(self, x, t, cond, suspect_batch_axis) -> torch.Tensor:
@@ -536,19 +542,22 @@ def _as_slice(index: torch.Tensor, device: torch.device) -> slice | torch.Tensor
 class _FiniteCheck:
     """Refuses model outputs holding NaN or inf: at once on the CPU, at the end of the run on an accelerator.
 
-    On the CPU a sum tells (any NaN or inf makes it non-finite; only then, or on an overflow of the sum, are the
-    elements looked at). Elsewhere reading a device value is a host sync, so each step's verdict stays on the
-    device and :meth:`finish` reads them all once after the last step (a NaN reaching the exact solver first is
-    refused there, `dpa_guidance.solvers`).
+    On the CPU a summary tells: the step's energy record (every row of the model's output enters the energy's
+    inner products, and a NaN or inf there leaves the record non-finite whatever the weights, 0 * inf included),
+    or else a sum; only when it is not finite (or overflowed) are the elements looked at. Elsewhere reading a
+    device value is a host sync, so each step's verdict on the elements stays on the device and :meth:`finish`
+    reads them all once after the last step (a NaN reaching the exact solver first is refused there,
+    `dpa_guidance.solvers.NonFiniteSystem`).
     """
 
     def __init__(self, device: torch.device) -> None:
         self.eager = torch.device(device).type == "cpu"
         self.verdicts: list[torch.Tensor] = []
 
-    def check(self, out: torch.Tensor, step: int, t: torch.Tensor) -> None:
+    def check(self, out: torch.Tensor, step: int, t: torch.Tensor, summary: torch.Tensor | None = None) -> None:
         if self.eager:
-            if not torch.isfinite(out.sum()) and not torch.isfinite(out).all():
+            summary = out.sum() if summary is None else summary
+            if not torch.isfinite(summary).all() and not torch.isfinite(out).all():
                 raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
         else:
             self.verdicts.append(torch.isfinite(out).all())

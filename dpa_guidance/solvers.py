@@ -25,6 +25,10 @@ _RIDGE = 1e-12  # relative proximal ridge for a singular Q (moves the optimum by
 _LINE_SEARCH = 0.5 ** np.arange(0, 48)
 
 
+class NonFiniteSystem(ValueError):
+    """The mixing problem's system holds NaN or inf: non-finite predictions reached the solver."""
+
+
 def box_qp(
     Q: torch.Tensor, q: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor, x0: torch.Tensor,
     max_iter: int | None = None,
@@ -63,7 +67,7 @@ def _box_qp_tridiagonal(diag, off, q, lower, upper, x0, max_iter=None):
     """Projected Newton (Bertsekas 1982) on NumPy arrays: diag (B, n), off (B, n-1), the rest (B, n)."""
     B, n = q.shape
     if not (np.isfinite(diag).all() and np.isfinite(off).all() and np.isfinite(q).all()):
-        raise ValueError("the box QP's system holds NaN or inf (are the model's predictions finite?).")
+        raise NonFiniteSystem("the box QP's system holds NaN or inf (are the model's predictions finite?).")
     fixed = lower >= upper
     x = np.minimum(np.maximum(x0, lower), upper)
     # A proximal ridge toward the start makes Q positive definite; flat directions stay where they start.

@@ -283,3 +283,12 @@ def test_a_nan_is_reported_with_its_step_when_checked_at_once_or_at_the_end():
             check.finish(timesteps)
     huge = torch.full((4,), 3e38)  # the sum overflows, the values are finite: not refused
     _FiniteCheck(torch.device("cpu")).check(huge, 0, timesteps[0])
+
+
+@pytest.mark.parametrize("guidance", [ControlEnergyGuidance(), ControlEnergyGuidance(solver="adam"),
+                                      ScheduleGuidance("sine"), ScheduleGuidance("linear", stitching="crossfade")])
+def test_every_guidance_reports_the_models_nan_with_its_step(guidance):
+    sched = scheduler()
+    sampler = LongRangeSampler(nan_model, sched, segment_length=L, overlap=OV)
+    with pytest.raises(ValueError, match=r"model_fn returned NaN or inf at step \d+ \(timestep \d+\)"):
+        run(sampler, guidance)
