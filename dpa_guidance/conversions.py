@@ -134,12 +134,15 @@ def from_x0(x0: torch.Tensor, x_t: torch.Tensor, prediction_type: str, level: No
 def _bcast(coef: torch.Tensor, like: torch.Tensor) -> torch.Tensor | float:
     """Reshape a scalar or (B,) coefficient to broadcast against ``like`` (B, ...), in its dtype.
 
-    A 0-dim host coefficient comes back as a Python float of that dtype's value: the same product, and no copy
-    to an accelerator (which would wait for its queued work).
+    A host coefficient holding one value (0-dim, or (B,) all equal: one timestep for the batch) comes back as a
+    Python float of that dtype's value: the same product, and no copy to an accelerator (which would wait for its
+    queued work).
     """
     coef = torch.as_tensor(coef)
-    if coef.dim() == 0 and coef.device.type == "cpu":
-        return float(coef.to(like.dtype))
+    if coef.device.type == "cpu" and coef.dim() <= 1 and coef.numel() > 0:
+        flat = coef.reshape(-1)
+        if flat.numel() == 1 or bool((flat == flat[0]).all()):
+            return float(flat[0].to(like.dtype))
     coef = coef.to(like.device).to(like.dtype)
     if coef.dim() == 0:
         return coef

@@ -232,7 +232,8 @@ class MixingProblem:
     def objective(self, w: torch.Tensor) -> torch.Tensor:
         """J(w) with the step's energy scale, soft pins and prior, (B,)."""
         w = self._check_w(w)
-        scale = _bcast(self.energy_scale, w[:, 0]).to(self.p0.dtype)
+        scale = self.energy_scale.to(w.dtype).to(self.p0.dtype)  # (B,): c_t in the predictions' dtype
+        scale = float(scale[0]) if _is_uniform(scale) else _to_device(scale, w.device)
         total = self.energy_weight * scale * self.energy(w) + self.lam * self.overlap_cost(w)
         if self._has_junction:
             total = total + self.junction_weight * self.junction_cost(w)
