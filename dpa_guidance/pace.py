@@ -80,6 +80,7 @@ __all__ = [
     "power_profile",
     "profile_at",
     "progress_profile",
+    "ramp_profile",
     "response_at",
     "sample_fixed_weights",
 ]
@@ -116,6 +117,8 @@ PACE_INIT = "reference"
 """`CalibratedControlEnergyGuidance`'s initial weights: the calibrated weights of the requested profile."""
 POWER_PROFILE_POINTS = 33
 """Knots of `power_profile` (linear between them: within 0.01 of ``u^a`` for the exponents of the scorecard)."""
+RAMP_HALF_WIDTH = 0.3
+"""`ramp_profile`'s default half-width: a ramp over 60 % of the sequence, centred anywhere in [0.3, 0.7]."""
 _NUMBER = r"-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?"
 _NUMBER_LIST = re.compile(rf"\[\s*({_NUMBER}(?:,\s*{_NUMBER})*)\s*\]")
 """A JSON list of numbers, which `Calibration.save` writes on one line."""
@@ -170,6 +173,30 @@ def power_profile(exponent: float, points: int = POWER_PROFILE_POINTS) -> tuple[
         raise ValueError(f"a power profile needs at least 2 points, got {points}.")
     n = int(points) - 1
     return check_profile([0.0] + [(i / n) ** a for i in range(1, n)] + [1.0])
+
+
+def ramp_profile(centre: float, half_width: float = RAMP_HALF_WIDTH,
+                 points: int = POWER_PROFILE_POINTS) -> tuple[float, ...]:
+    """The profile ``tau(u) = clamp(1/2 + (u - c) / (2 h), 0, 1)`` at `points` evenly spaced positions.
+
+    A linear ramp that crosses 1/2 at ``u = c`` (the centre), from the source at ``c - h`` to the target at
+    ``c + h``: moving c moves the pace and nothing else (its slope stays ``1 / (2 h)``).
+
+    Raises:
+        ValueError: a half-width outside (0, 1/2], a centre outside [h, 1 - h] (the ramp would not start at 0 and
+            end at 1), or fewer than 2 points.
+    """
+    c, h = float(centre), float(half_width)
+    if not (math.isfinite(h) and 0.0 < h <= 0.5):
+        raise ValueError(f"a ramp profile's half-width must be in (0, 0.5], got {half_width!r}.")
+    if not (math.isfinite(c) and h - 1e-12 <= c <= 1.0 - h + 1e-12):
+        raise ValueError(f"a ramp profile of half-width {h:g} needs its centre in [{h:g}, {1.0 - h:g}], got "
+                         f"{centre!r}.")
+    if int(points) < 2:
+        raise ValueError(f"a ramp profile needs at least 2 points, got {points}.")
+    n = int(points) - 1
+    inner = [min(1.0, max(0.0, 0.5 + (i / n - c) / (2.0 * h))) for i in range(1, n)]
+    return check_profile([0.0, *inner, 1.0])
 
 
 def parse_profile(text: str) -> str | tuple[float, ...]:

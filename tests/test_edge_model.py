@@ -83,9 +83,7 @@ def test_forward_shape_determinism_and_memory_tokens():
     model = _model()
     x, t, cond = _inputs()
     keys = []
-    hook = model.seqTransDecoder.stack[0].multihead_attn.register_forward_hook(
-        lambda module, args, output: keys.append(args[1].shape)
-    )
+    hook = model.norm_cond.register_forward_hook(lambda module, args, output: keys.append(output.shape))
     out = model(x, t, cond)
     hook.remove()
     assert out.shape == x.shape
@@ -242,7 +240,8 @@ def _reference_forward(sd, x, t, cond, keep, heads):
     freqs = torch.exp(torch.arange(half) * -(math.log(10000.0) / (half - 1)))
     t_emb = torch.cat(((t[:, None] * freqs).sin(), (t[:, None] * freqs).cos()), -1)
     t_hidden = F_.mish(linear(t_emb, "time_mlp.1"))
-    tokens = linear(cond, "cond_projection")
+    tokens = linear(cond, "cond_projection") if cond.is_floating_point() else sd["class_embedding.weight"][
+        cond.clamp(min=0)][:, None].expand(-1, x.shape[1], -1)  # a class token on every frame
     for i in range(2):
         name = f"cond_encoder.{i}"
         h = norm(tokens, f"{name}.norm1")
@@ -278,6 +277,22 @@ def test_forward_matches_a_plain_tensor_reference():
     with torch.no_grad():
         expected = _reference_forward(model.state_dict(), x, t.float(), cond, keep, heads=4)
         torch.testing.assert_close(model(x, t, cond, keep_mask=keep), expected, atol=1e-5, rtol=1e-4)
+
+
+def test_class_model_matches_the_plain_reference_with_the_token_on_every_frame():
+    # The model runs the condition path once per distinct (kept, class, t); the reference runs it per item, with
+    # the class token repeated over the frames through the whole encoder.
+    model = _model(cond_feature_dim=None, num_classes=4)
+    x, _, _ = _inputs(batch=6)
+    t = torch.tensor([5, 5, 5, 700, 700, 5])
+    ids = torch.tensor([2, 2, 0, 2, -1, -1])
+    keep = torch.tensor([True, True, True, True, False, False])
+    with torch.no_grad():
+        expected = _reference_forward(model.state_dict(), x, t.float(), ids, keep, heads=4)
+        torch.testing.assert_close(model(x, t, ids, keep_mask=keep), expected, atol=1e-5, rtol=1e-4)
+        alone = torch.cat([model(x[i : i + 1], t[i : i + 1], ids[i : i + 1], keep_mask=keep[i : i + 1])
+                           for i in range(6)])
+        torch.testing.assert_close(model(x, t, ids, keep_mask=keep), alone, atol=1e-5, rtol=1e-4)
 
 
 def test_preconditioning_starts_from_the_identity_and_keeps_edge_keys(tmp_path):

@@ -26,9 +26,12 @@ from dpa_edge.pace_eval import (
     CONTRACT_KEYS,
     PACED_METHODS,
     PACES,
+    DEFAULT_CENTRES,
+    REFINEMENTS,
     TUNING_SEED_OFFSET,
     WarpedSchedule,
     choose_knob,
+    knob_name,
     pace_axis,
     pace_estimate,
     step_weights,
@@ -99,7 +102,7 @@ def test_the_paced_section_has_every_pace_method_and_contract_key(scorecard, tmp
                 assert isinstance(entry[key], float), (pace, method, key, entry[key])
             assert 0.0 <= entry["crossing"] <= 1.0 and entry["rise"] > 0 and entry["foot_sliding"] >= 0
             assert entry["target_crossing"] == pytest.approx(PACES[pace])
-            assert entry["knob"]["name"] == ("segment" if method == "step" else "exponent")
+            assert entry["knob"]["name"] == knob_name(method)
             # the contract's FIDs are the share-matched ones; the class-balanced ones are kept beside them
             assert entry["fid_k"] != entry["fid_k_balanced"] and math.isfinite(entry["fid_m_balanced"])
     config = loaded["paced_config"]
@@ -108,6 +111,12 @@ def test_the_paced_section_has_every_pace_method_and_contract_key(scorecard, tmp
     assert config["scoring_sequence_ids"][1] < TUNING_SEED_OFFSET  # tuning seeds are disjoint from the scored ones
     assert config["prior_weight"] == DEFAULT_PACE_PRIOR_WEIGHT
     assert len(config["tuning"]["linear"]["crossings"]) == 3 and len(config["tuning"]["step"]["knobs"]) == K - 1
+    assert len(config["tuning"]["calibrated"]["knobs"]) == len(DEFAULT_CENTRES)
+    for pace, rows in config["refined"].items():  # a secant step adds the chosen knob unless at the grid's edge
+        for method, measured in rows.items():
+            grid = len(config["tuning"][method]["knobs"])
+            edge = loaded["paced"][pace][method]["knob"]["at_grid_edge"]
+            assert len(measured["knobs"]) == grid + (0 if method == "step" or edge else REFINEMENTS), (pace, method)
     assert {"foot_sliding", "fid_k", "accel_mean"} <= set(config["ground_truth"])
 
 
@@ -212,6 +221,8 @@ def test_choose_knob_inverts_the_measured_crossings():
     assert edge == {"value": 0.5, "expected_crossing": 0.4, "at_grid_edge": True}
     assert choose_knob("step", [1, 2, 3], [0.2, 0.45, 0.8], 0.6)["value"] == 2
     assert choose_knob("step", [1, 2, 3], [0.2, 0.45, 0.8], 0.9)["at_grid_edge"]
+    centred = choose_knob("mdpa", [0.3, 0.5, 0.7], [0.3, 0.45, 0.7], 0.5)  # a centre: linear in c
+    assert centred["value"] == pytest.approx(0.5 + 0.2 * 0.05 / 0.25)
 
 
 def test_the_knobs_warp_the_schedules_and_switch_the_step():

@@ -33,6 +33,7 @@ from dpa_guidance.pace import (
     parse_profile,
     perceived_progress,
     power_profile,
+    ramp_profile,
     profile_at,
     progress_profile,
     response_at,
@@ -381,6 +382,22 @@ def test_the_pace_guiders_take_their_parents_whole_argument_lists():
         assert (config.lam, config.stitching, config.junction_order) == (3.0, "crossfade", 1)
         with pytest.raises(TypeError, match=re.escape(f"{guider.__name__}.__init__() got an unexpected keyword")):
             guider(bogus=1)
+
+
+def test_ramp_profiles_cross_one_half_at_their_centre_with_one_slope():
+    u = torch.tensor([0.3, 0.45, 0.5, 0.6, 0.7], dtype=torch.float64)
+    for c in (0.3, 0.5, 0.7):
+        profile = ramp_profile(c)
+        assert profile[0] == 0.0 and profile[-1] == 1.0
+        assert float(profile_at(profile, torch.tensor([c], dtype=torch.float64))) == pytest.approx(0.5, abs=0.02)
+    # moving the centre shifts the ramp and keeps its slope 1 / (2 h)
+    near = profile_at(ramp_profile(0.5, 0.25, 101), u)
+    torch.testing.assert_close(near, (0.5 + (u - 0.5) / 0.5).clamp(0, 1), atol=1e-9, rtol=0)
+    assert ramp_profile(0.5, 0.25, 5) == pytest.approx((0.0, 0.0, 0.5, 1.0, 1.0))
+    with pytest.raises(ValueError, match=r"needs its centre in \[0.3, 0.7\], got 0.2"):
+        ramp_profile(0.2)
+    with pytest.raises(ValueError, match=r"half-width must be in \(0, 0.5\]"):
+        ramp_profile(0.5, 0.0)
 
 
 def test_power_profiles_cross_one_half_where_they_say():

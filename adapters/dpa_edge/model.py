@@ -62,10 +62,28 @@ class RotaryEmbedding(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Rotate `x` (..., n, dim) by the angles of positions 0..n-1."""
-        positions = torch.arange(x.shape[-2], device=x.device, dtype=self.freqs.dtype)
-        angles = torch.repeat_interleave(positions[:, None] * self.freqs, 2, dim=-1)
-        return x * angles.cos().to(x.dtype) + _rotate_half(x) * angles.sin().to(x.dtype)
+        cos, sin, turn = self._rotation(x.shape[-2], x.device, x.dtype)
+        if turn is not None:  # each pair (a, b) as a + ib times e^(i angle): the same rotation in one product
+            return torch.view_as_real(torch.view_as_complex(x.unflatten(-1, (-1, 2))) * turn).flatten(-2)
+        return x * cos + _rotate_half(x) * sin
 
+    def _rotation(self, n: int, device: torch.device,
+                  dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The rotation of positions 0..n-1: cos and sin of its angles (n, dim), e^(i angle) (n, dim/2).
+
+        The last is None where `dtype` has no complex type (float32 and float64 have); kept per length, device and
+        dtype asked.
+        """
+        key = (n, device, dtype, self.freqs.data_ptr(), self.freqs._version)
+        cache = self.__dict__.setdefault("_rotations", {})
+        if key not in cache:
+            positions = torch.arange(n, device=device, dtype=self.freqs.dtype)
+            half = positions[:, None] * self.freqs.to(device)
+            angles = torch.repeat_interleave(half, 2, dim=-1)
+            turn = torch.polar(torch.ones_like(half), half).to(dtype.to_complex()) if dtype in (
+                torch.float32, torch.float64) else None
+            cache[key] = (angles.cos().to(dtype), angles.sin().to(dtype), turn)
+        return cache[key]
 
 def _rotate_half(x: torch.Tensor) -> torch.Tensor:
     """Map each adjacent channel pair (a, b) to (-b, a)."""
@@ -129,7 +147,7 @@ class RotaryEncoderLayer(nn.Module):
         """Encode tokens (B, n, D)."""
         h = self.norm1(x)
         qk = self.rotary(h)
-        x = x + self.dropout1(self.self_attn(qk, qk, h, need_weights=False)[0])
+        x = x + self.dropout1(_attention(self.self_attn, qk, qk, h, None))
         h = self.norm2(x)
         return x + self.dropout2(self.linear2(self.dropout(F.gelu(self.linear1(h)))))
 
@@ -159,19 +177,54 @@ class FiLMDecoderLayer(nn.Module):
         self.film3 = DenseFiLM(dim)
         self.rotary = RotaryEmbedding(dim)
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Decode frame tokens (B, L, D) given memory tokens (B, M, D) and the FiLM vector (B, D)."""
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor,
+                index: torch.Tensor | None = None) -> torch.Tensor:
+        """Decode frame tokens (B, L, D) given memory tokens and the FiLM vector (B, D).
+
+        The memory is (N, M, D), item b reading row ``index[b]`` (None: N = B, row b).
+        """
         h = self.norm1(x)
         qk = self.rotary(h)
-        attended = self.dropout1(self.self_attn(qk, qk, h, need_weights=False)[0])
+        attended = self.dropout1(_attention(self.self_attn, qk, qk, h, None))
         x = x + _film(attended, self.film1(t))
         h = self.norm2(x)
-        crossed = self.multihead_attn(self.rotary(h), self.rotary(memory), memory, need_weights=False)[0]
+        crossed = _attention(self.multihead_attn, self.rotary(h), self.rotary(memory), memory, index)
         x = x + _film(self.dropout2(crossed), self.film2(t))
         h = self.norm3(x)
         fed = self.dropout3(self.linear2(self.dropout(F.gelu(self.linear1(h)))))
         return x + _film(fed, self.film3(t))
 
+
+def _attention(attn: nn.MultiheadAttention, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
+               index: torch.Tensor | None) -> torch.Tensor:
+    """``attn(query, key, value)`` (batch first, no mask), keys and values projected once per distinct memory.
+
+    Query (B, n, D); key and value (N, M, D), item b attending to row ``index[b]`` (None: N = B, row b). The
+    projections, scaled dot product and attention dropout of `nn.MultiheadAttention`, with its parameters, written
+    out (on a CPU, at these sizes, faster than the fused kernel).
+    """
+    heads, (w_q, w_k, w_v), (b_q, b_k, b_v) = attn.num_heads, attn.in_proj_weight.chunk(3), attn.in_proj_bias.chunk(3)
+    q, k, v = (F.linear(a, w, b).unflatten(-1, (heads, -1)).transpose(1, 2)
+               for a, w, b in ((query, w_q, b_q), (key, w_k, b_k), (value, w_v, b_v)))
+    if index is not None:
+        k, v = k.index_select(0, index), v.index_select(0, index)
+    weights = (q @ k.transpose(-1, -2) * q.shape[-1] ** -0.5).softmax(dim=-1)
+    out = F.dropout(weights, attn.dropout, training=attn.training) @ v
+    return attn.out_proj(out.transpose(1, 2).flatten(-2))
+
+
+def _distinct_conditions(ids: torch.Tensor, keep: torch.Tensor,
+                         t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The distinct (kept, class, t) of a batch: ``(ids, keep, t, index)`` of N rows, item b = row index[b].
+
+    Items not kept are one condition whatever their class (the null replaces it).
+    """
+    rows = torch.stack((keep.double(), torch.where(keep, ids, -1).double(), t.double()), dim=-1)
+    _, index = torch.unique(rows, dim=0, return_inverse=True)
+    positions = torch.arange(len(index), device=index.device)
+    first = torch.full((int(index.max()) + 1,), len(index), dtype=torch.long, device=index.device)
+    first = first.scatter_reduce(0, index, positions, reduce="amin")
+    return ids[first], keep[first], t[first], index
 
 class DecoderStack(nn.Module):
     """The decoder layers applied in turn (a module so that the state-dict keys read `stack.{i}`)."""
@@ -180,10 +233,11 @@ class DecoderStack(nn.Module):
         super().__init__()
         self.stack = nn.ModuleList(layers)
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Run every layer on (B, L, D)."""
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor,
+                index: torch.Tensor | None = None) -> torch.Tensor:
+        """Run every layer on (B, L, D) (`FiLMDecoderLayer.forward`'s arguments)."""
         for layer in self.stack:
-            x = layer(x, memory, t)
+            x = layer(x, memory, t, index)
         return x
 
 
@@ -284,20 +338,35 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         batch, frames = self._check_x(x)
         t = _check_timesteps(t, batch)
         keep = _keep_mask(keep_mask, cond_drop_prob, batch, x.device, generator)
-        cond_tokens = self._embed_condition(cond, keep_mask, batch, frames)
-        cond_tokens = self.cond_encoder(cond_tokens)
-        cond_tokens = torch.where(keep[:, None, None], cond_tokens, self.null_cond_embed[:, :frames].to(x.dtype))
+        index = None
+        if self.is_class_conditional:
+            # A class token is repeated over the frames, so the encoder's output is that of one token, and the
+            # whole condition path depends on (kept, class, t) only: it runs once per distinct triple.
+            ids = _check_class_ids(cond, _given(keep_mask, batch, x.device), batch, self.config.num_classes)
+            ids, keep, t, index = _distinct_conditions(ids, keep, t)
+            cond_tokens = self.class_embedding(ids)[:, None, :]
+        else:
+            cond_tokens = self._embed_condition(cond, keep_mask, batch, frames)
+        film_vector, memory = self._condition(cond_tokens, keep, t, frames, x.dtype)
+        if index is not None:
+            film_vector = film_vector[index]
+        if self.config.sigma_data is None:  # EDGE: the network's output is x0
+            return self.final_layer(self.seqTransDecoder(self.input_projection(x), memory, film_vector, index))
+        c_in, c_skip, c_out = self._preconditioning(t if index is None else t[index], x.dtype)
+        hidden = self.seqTransDecoder(self.input_projection(c_in * x), memory, film_vector, index)
+        return c_skip * x + c_out * self.final_layer(hidden)
+
+    def _condition(self, cond_tokens: torch.Tensor, keep: torch.Tensor, t: torch.Tensor, frames: int,
+                   dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """The FiLM vector (N, D) and the cross-attention memory (N, L + 2, D) of N conditions and timesteps."""
+        cond_tokens = self.cond_encoder(cond_tokens).expand(-1, frames, -1)
+        cond_tokens = torch.where(keep[:, None, None], cond_tokens, self.null_cond_embed[:, :frames].to(dtype))
         cond_hidden = self.non_attn_cond_projection(cond_tokens.mean(dim=-2))
-        cond_hidden = torch.where(keep[:, None], cond_hidden, self.null_cond_hidden.to(x.dtype))
+        cond_hidden = torch.where(keep[:, None], cond_hidden, self.null_cond_hidden.to(dtype))
         t_hidden = self.time_mlp(t.to(self.dtype))
         film_vector = self.to_time_cond(t_hidden) + cond_hidden
         t_tokens = self.to_time_tokens(t_hidden).unflatten(-1, (2, -1))
-        memory = self.norm_cond(torch.cat((cond_tokens, t_tokens), dim=-2))
-        if self.config.sigma_data is None:  # EDGE: the network's output is x0
-            return self.final_layer(self.seqTransDecoder(self.input_projection(x), memory, film_vector))
-        c_in, c_skip, c_out = self._preconditioning(t, x.dtype)
-        hidden = self.seqTransDecoder(self.input_projection(c_in * x), memory, film_vector)
-        return c_skip * x + c_out * self.final_layer(hidden)
+        return film_vector, self.norm_cond(torch.cat((cond_tokens, t_tokens), dim=-2))
 
     def _preconditioning(self, t: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
         """EDM's (c_in, c_skip, c_out) at timesteps t (B,), each (B, 1, 1)."""
@@ -333,20 +402,21 @@ class DanceDecoder(ModelMixin, ConfigMixin):
     def _embed_condition(
         self, cond: torch.Tensor, keep_mask: torch.Tensor | None, batch: int, frames: int
     ) -> torch.Tensor:
-        """Turn the condition into (B, L, D) tokens for the condition encoder."""
-        given = torch.ones(batch, dtype=torch.bool, device=cond.device) if keep_mask is None else keep_mask
-        if self.is_class_conditional:
-            ids = _check_class_ids(cond, given, batch, self.config.num_classes)
-            return self.class_embedding(ids)[:, None, :].expand(batch, frames, -1)
+        """Turn EDGE's feature condition into (B, L, D) tokens for the condition encoder."""
         width = self.config.cond_feature_dim
         if cond.dim() != 3 or tuple(cond.shape) != (batch, frames, width):
             raise ValueError(
                 f"`cond` must be (batch, frames, cond_feature_dim) = ({batch}, {frames}, {width}) "
                 f"to match `x`, got {tuple(cond.shape)}"
             )
+        given = _given(keep_mask, batch, cond.device)
         features = torch.where(given[:, None, None], cond, torch.zeros((), dtype=cond.dtype, device=cond.device))
         return self.cond_projection(features.to(self.input_projection.weight.dtype))
 
+
+def _given(keep_mask: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor:
+    """The items whose condition is read (checked): all, or those of the explicit keep mask."""
+    return torch.ones(batch, dtype=torch.bool, device=device) if keep_mask is None else keep_mask.to(device)
 
 def _check_sizes(
     nfeats: int, seq_len: int, latent_dim: int, ff_size: int, num_layers: int, num_heads: int, dropout: float

@@ -17,14 +17,18 @@ pace) and how real it is on the way (the realism):
 - **Three paces** (`PACES`): ``fast``, ``medium``, ``slow`` cross at 1/3, 1/2, 2/3.
 - **One knob per family** (`KNOBS`), chosen on tuning seeds (`TUNING_SEED_OFFSET`, disjoint from the scoring
   seeds): the schedules (linear, sigmoid, sine) run ``f(u^a)``, a time warp of their argument by an exponent a
-  (ends kept, a > 1 later); ``calibrated`` runs the calibrated schedule of the profile ``tau(u) = u^a``
-  (`dpa_guidance.pace.power_profile`, which crosses 1/2 at ``u = 2^(-1/a)``); ``mdpa`` and ``mdpa-adam`` get the
+  (ends kept, a > 1 later); ``calibrated`` runs the calibrated schedule of a ramp profile centred at c
+  (`dpa_guidance.pace.ramp_profile`: it crosses 1/2 at ``u = c``, its slope fixed; the power profile ``u^a`` it
+  replaced set a segment's perceived progress at 1/2 with a shallow slope around it, and the measured curves sat on
+  a plateau at the crossing level, so that their crossing jumped across a segment); ``mdpa`` and ``mdpa-adam`` get the
   same requested profile as their pace (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: a prior toward its
   calibrated weights, the solver started there, still solved exactly per step or with Adam); ``step`` its
-  switching segment j = 1 .. K - 1. Each family runs every value of its grid (`DEFAULT_EXPONENTS`, or the K - 1
-  segments) on the tuning sequences; the crossings, made monotone in the knob (isotonic regression), are inverted
-  at the pace's crossing (linear in log a between grid points; the nearest crossing for the step's segment; the
-  grid's end where the pace lies beyond what the family reaches, flagged ``at_grid_edge``).
+  switching segment j = 1 .. K - 1. Each family runs every value of its grid (`DEFAULT_EXPONENTS`,
+  `DEFAULT_CENTRES`, or the K - 1 segments) on the tuning sequences; the crossings, made monotone in the knob
+  (isotonic regression), are inverted at the pace's crossing (linear in log a, or in c, between grid points; the
+  nearest crossing for the step's segment; the grid's end where the pace lies beyond what the family reaches,
+  flagged ``at_grid_edge``); then `REFINEMENTS` secant steps: the family runs at the chosen knob, the measurement
+  joins the others, the knob is chosen again.
 - **Realism at that pace**, on the scoring seeds (those of the Table 1 rows): ``fid_k`` / ``fid_m`` against
   held-out windows drawn with the row's own class mix (the share-matched draw of `dpa_edge.protocol`, the class
   mix the 30-frame classifier reads in the row's windows), FlowMDM's ``pj`` and ``auj`` and the other seam scores,
@@ -58,7 +62,7 @@ from dpa_edge.methods import MDPA_METHODS, SCHEDULE_METHODS, make_guidance
 from dpa_edge.protocol import ground_truth_draws, transition_pairs
 from dpa_edge.representation import FPS
 from dpa_guidance import ScheduleGuidance
-from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, Calibration, isotonic_regression, power_profile
+from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, RAMP_HALF_WIDTH, Calibration, isotonic_regression, ramp_profile
 from dpa_guidance.schedules import get_schedule, knot_schedule
 
 if TYPE_CHECKING:
@@ -66,10 +70,11 @@ if TYPE_CHECKING:
     from dpa_edge.evaluate import CompareConfig
     from dpa_edge.pretrained import PretrainedModel
 
-__all__ = ["CONTRACT_KEYS", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
-           "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options", "check_calibration_pairs", "check_exponents",
-           "check_paced_inputs", "check_paces", "choose_knob", "family_guidance", "knob_grid", "pace_axis",
-           "pace_estimate", "paced_calibration", "run_paced", "step_weights", "target_curves"]
+__all__ = ["CONTRACT_KEYS", "DEFAULT_CENTRES", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
+           "REFINEMENTS", "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options", "check_calibration_pairs",
+           "check_exponents", "check_paced_inputs", "check_paces", "choose_knob", "family_guidance", "knob_grid",
+           "knob_name", "pace_axis", "pace_estimate", "paced_calibration", "run_paced", "step_weights",
+           "target_curves"]
 
 PACES = {"fast": 1 / 3, "medium": 1 / 2, "slow": 2 / 3}
 """The paces of the scorecard: the crossing each requests (on the pace axis, module docstring)."""
@@ -81,13 +86,18 @@ PACE_LEVEL = 0.5
 """The target probability whose first crossing is the pace."""
 DEFAULT_EXPONENTS = tuple(2.0 ** (e / 2) for e in range(-3, 4))
 """The exponent grid of the continuous knobs: 2^-1.5 .. 2^1.5 (0.35 .. 2.83), a factor sqrt(2) apart."""
+DEFAULT_CENTRES = tuple(RAMP_HALF_WIDTH + i * (1.0 - 2.0 * RAMP_HALF_WIDTH) / 6 for i in range(7))
+"""The centre grid of the calibrated families' ramp profile: 0.3 .. 0.7 (every centre its ramp allows), 7 points."""
+REFINEMENTS = 1
+"""Secant steps after the grid: the family is run at its chosen knob on the tuning sequences, the measurement joins
+the grid's and the knob is chosen again (continuous knobs only)."""
 TUNING_SEED_OFFSET = 1_000_000
 """Tuning sequence i has id (and seed offset) ``TUNING_SEED_OFFSET + i``: disjoint from the scoring sequences."""
+_RAMP = f"centre c of the requested ramp profile tau(u) = clamp(1/2 + (u - c) / {2 * RAMP_HALF_WIDTH:g}, 0, 1)"
 KNOBS = {
     **{m: "exponent a of the time warp u -> u^a of the weight schedule's argument" for m in SCHEDULE_METHODS},
-    "calibrated": "exponent a of the requested profile tau(u) = u^a (weights: the calibrated inverse response)",
-    **{m: "exponent a of the requested profile tau(u) = u^a (the prior's reference: its calibrated weights)"
-       for m in MDPA_METHODS},
+    "calibrated": f"{_RAMP} (weights: the calibrated inverse response)",
+    **{m: f"{_RAMP} (the prior's reference: its calibrated weights)" for m in MDPA_METHODS},
     "step": "switching segment j (weights 0 before j, 1 from j)",
 }
 """What each family's one knob is."""
@@ -201,10 +211,21 @@ def step_weights(segment: int, num_segments: int) -> tuple[float, ...]:
 
 
 def knob_grid(method: str, num_segments: int, exponents: Sequence[float] = DEFAULT_EXPONENTS) -> list:
-    """The values a family's knob is tuned over: the exponents, or the step's segments 1 .. K - 1."""
+    """The values a family's knob is tuned over.
+
+    The schedules' exponents, the calibrated families' ramp centres (`DEFAULT_CENTRES`), the step's segments 1 ..
+    K - 1.
+    """
     if method not in PACED_METHODS:
         raise ValueError(f"unknown paced method {method!r}; choose one of: {', '.join(PACED_METHODS)}")
-    return list(range(1, int(num_segments))) if method == "step" else list(check_exponents(exponents))
+    if method == "step":
+        return list(range(1, int(num_segments)))
+    return list(check_exponents(exponents)) if method in SCHEDULE_METHODS else list(DEFAULT_CENTRES)
+
+
+def knob_name(method: str) -> str:
+    """What a family's knob is called in the JSON: ``"exponent"``, ``"centre"`` or ``"segment"``."""
+    return "segment" if method == "step" else "exponent" if method in SCHEDULE_METHODS else "centre"
 
 
 def family_guidance(method: str, knob: float, pair: tuple[str, str], config: CompareConfig,
@@ -224,7 +245,7 @@ def family_guidance(method: str, knob: float, pair: tuple[str, str], config: Com
         raise ValueError(f"unknown paced method {method!r}; choose one of: {', '.join(PACED_METHODS)}")
     if calibration is None:
         raise ValueError(f"the paced {method!r} row needs the model's calibration (dpa-motion calibrate)")
-    pace = calibration.schedule(pair[0], pair[1], power_profile(float(knob)))
+    pace = calibration.schedule(pair[0], pair[1], ramp_profile(float(knob)))
     return make_guidance(method, config.guidance_scale, config.mdpa, config.stitching, pace=pace)
 
 
@@ -245,8 +266,9 @@ def choose_knob(method: str, knobs: Sequence[float], crossings: Sequence[float],
     """The knob whose crossing meets `target`, from the tuning measurements (module docstring).
 
     Args:
-        method: the family (``"step"``: the nearest crossing; else interpolated).
-        knobs: the grid, increasing (a later crossing for a larger knob).
+        method: the family (``"step"``: the nearest crossing; else interpolated: in log a for the exponents,
+            linearly for the centres).
+        knobs: the knob values, increasing (a later crossing for a larger knob).
         crossings: the measured crossing at each knob (NaN: never reached 1/2, read as 1).
         target: the pace's crossing.
 
@@ -262,13 +284,14 @@ def choose_knob(method: str, knobs: Sequence[float], crossings: Sequence[float],
         return {"value": int(x[i]), "expected_crossing": float(y[i]), "at_grid_edge": bool(
             (i == 0 and target < y[i]) or (i == len(x) - 1 and target > y[i]))}
     fit = isotonic_regression(y).numpy()
-    logs = np.log(x)
+    logs = np.log(x) if knob_name(method) == "exponent" else x
     if target <= fit[0] or target >= fit[-1]:
         i = 0 if target <= fit[0] else len(x) - 1
         return {"value": float(x[i]), "expected_crossing": float(fit[i]), "at_grid_edge": True}
     i = int(np.flatnonzero(fit >= target)[0])  # fit[i - 1] < target <= fit[i]
     fraction = (target - fit[i - 1]) / (fit[i] - fit[i - 1])
-    return {"value": float(np.exp(logs[i - 1] + fraction * (logs[i] - logs[i - 1]))),
+    value = logs[i - 1] + fraction * (logs[i] - logs[i - 1])
+    return {"value": float(np.exp(value) if knob_name(method) == "exponent" else value),
             "expected_crossing": float(target), "at_grid_edge": False}
 
 
@@ -307,10 +330,11 @@ def _tuning_jobs(context: PacedContext) -> list[tuple[int, tuple[str, str]]]:
     return [(TUNING_SEED_OFFSET + i, pairs[i % len(pairs)]) for i in range(count)]
 
 
-def _tune(context: PacedContext, method: str, jobs: list[tuple[int, tuple[str, str]]]) -> dict:
-    """Run a family at every value of its grid on the tuning jobs: ``{"knobs", "crossings", "rises"}``."""
+def _tune(context: PacedContext, method: str, jobs: list[tuple[int, tuple[str, str]]],
+          knobs: Sequence[float] | None = None) -> dict:
+    """Run a family at each knob (default: its grid) on the tuning jobs: ``{"knobs", "crossings", "rises"}``."""
     config, calibration = context.setup.config, context.calibration
-    knobs = knob_grid(method, config.num_segments, config.pace_grid)
+    knobs = knob_grid(method, config.num_segments, config.pace_grid) if knobs is None else list(knobs)
     crossings, rises = [], []
     for knob in knobs:
         records = generate(context.setup, method, jobs,
@@ -319,6 +343,28 @@ def _tune(context: PacedContext, method: str, jobs: list[tuple[int, tuple[str, s
         crossings.append(pace["crossing"])
         rises.append(pace["rise"])
     return {"knobs": knobs, "crossings": crossings, "rises": rises}
+
+
+def _merged(measured: dict, more: dict) -> dict:
+    """Two sets of tuning measurements as one, sorted by knob (a repeated knob keeps its first measurement)."""
+    rows = {}
+    for part in (measured, more):
+        for k, c, r in zip(part["knobs"], part["crossings"], part["rises"]):
+            rows.setdefault(float(k), (c, r))
+    knobs = sorted(rows)
+    return {"knobs": knobs, "crossings": [rows[k][0] for k in knobs], "rises": [rows[k][1] for k in knobs]}
+
+
+def _refine(context: PacedContext, method: str, jobs: list[tuple[int, tuple[str, str]]], measured: dict,
+            target: float) -> tuple[dict, dict]:
+    """`REFINEMENTS` secant steps toward `target` for a continuous knob: ``(chosen, measurements)``."""
+    chosen = choose_knob(method, measured["knobs"], measured["crossings"], target)
+    for _ in range(REFINEMENTS if method != "step" else 0):
+        if chosen["at_grid_edge"]:
+            break
+        measured = _merged(measured, _tune(context, method, jobs, [chosen["value"]]))
+        chosen = choose_knob(method, measured["knobs"], measured["crossings"], target)
+    return chosen, measured
 
 
 def _ground_truth_reference(context: PacedContext) -> dict:
@@ -356,7 +402,7 @@ def _score(context: PacedContext, method: str, knob: float, pace: str, tuned: di
         "crossing": measured["crossing"], "rise": measured["rise"],
         "fid_k": scores["fid_k_matched"], "fid_m": scores["fid_m_matched"],
         "pj": scores["pj"], "auj": scores["auj"], **metrics.foot_sliding(clips.numpy(), FPS),
-        "knob": {"name": "segment" if method == "step" else "exponent", "value": knob, **tuned},
+        "knob": {"name": knob_name(method), "value": knob, **tuned},
         "target_crossing": target, "crossing_error": measured["crossing"] - target,
         "crossing_frame": measured["crossing_frame"], "rise_frames": measured["rise_frames"],
         "fid_k_balanced": scores["fid_k"], "fid_m_balanced": scores["fid_m"],
@@ -390,8 +436,15 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
         seconds[f"tune {method}"] = time.perf_counter() - start
         say(f"paced: {method} tuned in {seconds[f'tune {method}']:.0f} s: crossings "
             + ", ".join(f"{k:.3g}: {c:.3f}" for k, c in zip(tuning[method]["knobs"], tuning[method]["crossings"])))
-    chosen = {pace: {m: choose_knob(m, tuning[m]["knobs"], tuning[m]["crossings"], PACES[pace])
-                     for m in PACED_METHODS} for pace in paces}  # fmt: skip
+    chosen: dict[str, dict[str, dict]] = {pace: {} for pace in paces}
+    refined: dict[str, dict[str, dict]] = {pace: {} for pace in paces}
+    for method in PACED_METHODS:
+        start = time.perf_counter()
+        for pace in paces:
+            chosen[pace][method], refined[pace][method] = _refine(context, method, jobs, tuning[method], PACES[pace])
+        seconds[f"refine {method}"] = time.perf_counter() - start
+        say(f"paced: {method} refined in {seconds[f'refine {method}']:.0f} s: knobs "
+            + ", ".join(f"{p} {chosen[p][method]['value']:.3g}" for p in paces))
     paced: dict[str, dict[str, dict]] = {}
     for pace in paces:
         paced[pace] = {}
@@ -408,7 +461,8 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
         "paces": {p: PACES[p] for p in paces}, "methods": list(PACED_METHODS), "level": PACE_LEVEL,
         "axis": "0 = the centre of the source segment, 1 = the centre of the target segment (frames linear); "
                 "crossing: the pooled mean fine-instrument curve's first crossing of 1/2, rise: its 10-90 % rise",
-        "knobs": KNOBS, "pace_grid": list(config.pace_grid), "tuning": tuning,
+        "knobs": KNOBS, "pace_grid": list(config.pace_grid), "centre_grid": list(DEFAULT_CENTRES),
+        "ramp_half_width": RAMP_HALF_WIDTH, "refinements": REFINEMENTS, "tuning": tuning, "refined": refined,
         "tuning_sequence_ids": [ids[0], ids[-1]], "tuning_sequences": len(jobs),
         "scoring_sequence_ids": [context.jobs[0][0], context.jobs[-1][0]],
         "chosen": {p: {m: c["value"] for m, c in v.items()} for p, v in chosen.items()},
