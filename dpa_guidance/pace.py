@@ -31,9 +31,10 @@ J the paper's objective (control energy and overlap cost, :mod:`dpa_guidance.ene
 the linear ramp. The prior weight `DEFAULT_PACE_PRIOR_WEIGHT` is of the order of J's own curvature per segment at
 the evaluation's knobs (``lam = 10``, ``ddim`` weighting; the check is in its docstring): the optimiser may trade
 the pace for energy and overlap about as much as it keeps it. Without a pace,
-:class:`~dpa_guidance.guidance.ControlEnergyGuidance` is the paper's objective as it stands. :func:`power_profile`
-gives the one-parameter family ``tau(u) = u^a`` of profiles that cross one half at ``u = 2^(-1/a)`` (``a = 1``:
-linear).
+:class:`~dpa_guidance.guidance.ControlEnergyGuidance` is the paper's objective as it stands. Two one-parameter
+families of profiles: :func:`ramp_profile`, a ramp of fixed slope that crosses one half at its centre ``u = c`` (the
+scorecard's knob), and :func:`power_profile`, ``tau(u) = u^a``, which crosses one half at ``u = 2^(-1/a)``
+(``a = 1``: linear).
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ PACE_INIT = "reference"
 POWER_PROFILE_POINTS = 33
 """Knots of `power_profile` (linear between them: within 0.01 of ``u^a`` for the exponents of the scorecard)."""
 RAMP_HALF_WIDTH = 0.3
-"""`ramp_profile`'s default half-width: a ramp over 60 % of the sequence, centred anywhere in [0.3, 0.7]."""
+"""`ramp_profile`'s default half-width: a ramp over 60 % of the sequence."""
 _NUMBER = r"-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?"
 _NUMBER_LIST = re.compile(rf"\[\s*({_NUMBER}(?:,\s*{_NUMBER})*)\s*\]")
 """A JSON list of numbers, which `Calibration.save` writes on one line."""
@@ -180,18 +181,18 @@ def ramp_profile(centre: float, half_width: float = RAMP_HALF_WIDTH,
     """The profile ``tau(u) = clamp(1/2 + (u - c) / (2 h), 0, 1)`` at `points` evenly spaced positions.
 
     A linear ramp that crosses 1/2 at ``u = c`` (the centre), from the source at ``c - h`` to the target at
-    ``c + h``: moving c moves the pace and nothing else (its slope stays ``1 / (2 h)``).
+    ``c + h``: moving c moves the pace and nothing else (its slope stays ``1 / (2 h)``). A centre within h of an
+    end cuts the ramp there: the profile still starts at 0 and ends at 1 (its first and last values are the source
+    and the target, the segments a transition pins).
 
     Raises:
-        ValueError: a half-width outside (0, 1/2], a centre outside [h, 1 - h] (the ramp would not start at 0 and
-            end at 1), or fewer than 2 points.
+        ValueError: a half-width outside (0, 1/2], a centre outside [0, 1], or fewer than 2 points.
     """
     c, h = float(centre), float(half_width)
     if not (math.isfinite(h) and 0.0 < h <= 0.5):
         raise ValueError(f"a ramp profile's half-width must be in (0, 0.5], got {half_width!r}.")
-    if not (math.isfinite(c) and h - 1e-12 <= c <= 1.0 - h + 1e-12):
-        raise ValueError(f"a ramp profile of half-width {h:g} needs its centre in [{h:g}, {1.0 - h:g}], got "
-                         f"{centre!r}.")
+    if not (math.isfinite(c) and 0.0 <= c <= 1.0):
+        raise ValueError(f"a ramp profile's centre must be in [0, 1], got {centre!r}.")
     if int(points) < 2:
         raise ValueError(f"a ramp profile needs at least 2 points, got {points}.")
     n = int(points) - 1

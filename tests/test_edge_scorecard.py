@@ -24,9 +24,9 @@ from dpa_edge.eval_generation import make_sampler
 from dpa_edge.methods import make_guidance
 from dpa_edge.pace_eval import (
     CONTRACT_KEYS,
+    DEFAULT_CENTRES,
     PACED_METHODS,
     PACES,
-    DEFAULT_CENTRES,
     REFINEMENTS,
     TUNING_SEED_OFFSET,
     WarpedSchedule,
@@ -282,6 +282,8 @@ def test_an_unknown_pace_is_refused_naming_the_paces(capsys):
     assert evaluate._config_from_args(evaluate.build_parser().parse_args([])).paces is None  # off by default
     with pytest.raises(ValueError, match="cannot be combined with `hold_target`"):
         evaluate.CompareConfig(paces=("fast",), hold_target=2)
+    with pytest.raises(ValueError, match=r"`paced_methods` must be a non-empty subset of \['linear'.*got \['cfg'\]"):
+        evaluate.CompareConfig(paces=("fast",), paced_methods=("cfg",))
 
 
 def test_a_model_without_calibration_is_refused_saying_how_to_make_one(capsys, tmp_path):

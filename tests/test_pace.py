@@ -33,9 +33,9 @@ from dpa_guidance.pace import (
     parse_profile,
     perceived_progress,
     power_profile,
-    ramp_profile,
     profile_at,
     progress_profile,
+    ramp_profile,
     response_at,
     sample_fixed_weights,
 )
@@ -394,8 +394,10 @@ def test_ramp_profiles_cross_one_half_at_their_centre_with_one_slope():
     near = profile_at(ramp_profile(0.5, 0.25, 101), u)
     torch.testing.assert_close(near, (0.5 + (u - 0.5) / 0.5).clamp(0, 1), atol=1e-9, rtol=0)
     assert ramp_profile(0.5, 0.25, 5) == pytest.approx((0.0, 0.0, 0.5, 1.0, 1.0))
-    with pytest.raises(ValueError, match=r"needs its centre in \[0.3, 0.7\], got 0.2"):
-        ramp_profile(0.2)
+    early = ramp_profile(0.1, 0.25, 11)  # cut by the start: 0 there, then the ramp's own values
+    assert early == pytest.approx((0.0, 0.5, 0.7, 0.9, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match=r"centre must be in \[0, 1\], got 1.2"):
+        ramp_profile(1.2)
     with pytest.raises(ValueError, match=r"half-width must be in \(0, 0.5\]"):
         ramp_profile(0.5, 0.0)
 

@@ -79,6 +79,7 @@ from dpa_edge.model import DanceDecoder
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
 from dpa_edge.pace_eval import (
     DEFAULT_EXPONENTS,
+    PACED_METHODS,
     PacedContext,
     add_paced_options,
     check_exponents,
@@ -157,7 +158,8 @@ class CompareConfig:
             `dpa_edge.representation.rotation_projection`); False: EDGE's sampler as it is.
         paces: the scorecard's paces (names of `dpa_edge.pace_eval.PACES`); None (default): no scorecard.
         pace_grid: the warp exponents the continuous knobs are tuned over (`dpa_edge.pace_eval.DEFAULT_EXPONENTS`).
-        pace_tuning_sequences: tuning sequences per knob value (None: 2 per transition pair).
+        pace_tuning_sequences: tuning sequences per knob value (None: `dpa_edge.pace_eval.TUNING_PER_PAIR` per pair).
+        paced_methods: the scorecard's families (a subset of `dpa_edge.pace_eval.PACED_METHODS`, all by default).
     """
 
     num_clips: int = 1000
@@ -187,6 +189,7 @@ class CompareConfig:
     paces: tuple[str, ...] | None = None
     pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
     pace_tuning_sequences: int | None = None
+    paced_methods: tuple[str, ...] = PACED_METHODS
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -218,6 +221,10 @@ class CompareConfig:
                 raise ValueError("`paces` (the scorecard) cannot be combined with `hold_target` > 1")
             if self.pace_tuning_sequences is not None and int(self.pace_tuning_sequences) < 1:
                 raise ValueError(f"`pace_tuning_sequences` must be >= 1, got {self.pace_tuning_sequences}")
+            unknown = [m for m in self.paced_methods if m not in PACED_METHODS]
+            if unknown or not self.paced_methods:
+                raise ValueError(f"`paced_methods` must be a non-empty subset of {list(PACED_METHODS)}, got "
+                                 f"{list(self.paced_methods)}")
 
 
 def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,

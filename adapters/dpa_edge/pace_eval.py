@@ -15,20 +15,18 @@ pace) and how real it is on the way (the realism):
   at j's own frames, from its centre on) and at ``(j - 1/2) / (K - 1)`` under crossfade (the two blend across
   their overlap, centred between the two segments). `crossing` is clipped to [0, 1]; ``crossing_frame`` is not.
 - **Three paces** (`PACES`): ``fast``, ``medium``, ``slow`` cross at 1/3, 1/2, 2/3.
-- **One knob per family** (`KNOBS`), chosen on tuning seeds (`TUNING_SEED_OFFSET`, disjoint from the scoring
-  seeds): the schedules (linear, sigmoid, sine) run ``f(u^a)``, a time warp of their argument by an exponent a
-  (ends kept, a > 1 later); ``calibrated`` runs the calibrated schedule of a ramp profile centred at c
-  (`dpa_guidance.pace.ramp_profile`: it crosses 1/2 at ``u = c``, its slope fixed; the power profile ``u^a`` it
-  replaced set a segment's perceived progress at 1/2 with a shallow slope around it, and the measured curves sat on
-  a plateau at the crossing level, so that their crossing jumped across a segment); ``mdpa`` and ``mdpa-adam`` get the
-  same requested profile as their pace (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: a prior toward its
-  calibrated weights, the solver started there, still solved exactly per step or with Adam); ``step`` its
-  switching segment j = 1 .. K - 1. Each family runs every value of its grid (`DEFAULT_EXPONENTS`,
-  `DEFAULT_CENTRES`, or the K - 1 segments) on the tuning sequences; the crossings, made monotone in the knob
-  (isotonic regression), are inverted at the pace's crossing (linear in log a, or in c, between grid points; the
-  nearest crossing for the step's segment; the grid's end where the pace lies beyond what the family reaches,
-  flagged ``at_grid_edge``); then `REFINEMENTS` secant steps: the family runs at the chosen knob, the measurement
-  joins the others, the knob is chosen again.
+- **One knob per family** (`KNOBS`), chosen on tuning seeds (`TUNING_SEED_OFFSET`, disjoint from the scoring seeds):
+  the schedules (linear, sigmoid, sine) run ``f(u^a)``, a time warp of their argument by an exponent a (ends kept, a
+  > 1 later); ``calibrated`` runs the calibrated schedule of a ramp profile centred at c
+  (`dpa_guidance.pace.ramp_profile`: it crosses 1/2 at ``u = c``, its slope fixed; why not the power profile
+  ``u^a``: docs/findings.md, section 1b); ``mdpa`` and ``mdpa-adam`` get the same requested profile as their pace
+  (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: a prior toward its calibrated weights, the solver started
+  there, still solved exactly per step or with Adam); ``step`` its switching segment j = 1 .. K - 1. Each family
+  runs every value of its grid (`DEFAULT_EXPONENTS`, `DEFAULT_CENTRES`, or the K - 1 segments) on the tuning
+  sequences; the crossings, made monotone in the knob (isotonic regression), are inverted at the pace's crossing
+  (linear in log a, or in c, between grid points; the nearest crossing for the step's segment; the grid's end where
+  the pace lies beyond what the family reaches, flagged ``at_grid_edge``); then `REFINEMENTS` secant steps: the
+  family runs at the chosen knob, the measurement joins the others, the knob is chosen again.
 - **Realism at that pace**, on the scoring seeds (those of the Table 1 rows): ``fid_k`` / ``fid_m`` against
   held-out windows drawn with the row's own class mix (the share-matched draw of `dpa_edge.protocol`, the class
   mix the 30-frame classifier reads in the row's windows), FlowMDM's ``pj`` and ``auj`` and the other seam scores,
@@ -71,10 +69,10 @@ if TYPE_CHECKING:
     from dpa_edge.pretrained import PretrainedModel
 
 __all__ = ["CONTRACT_KEYS", "DEFAULT_CENTRES", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
-           "REFINEMENTS", "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options", "check_calibration_pairs",
-           "check_exponents", "check_paced_inputs", "check_paces", "choose_knob", "family_guidance", "knob_grid",
-           "knob_name", "pace_axis", "pace_estimate", "paced_calibration", "run_paced", "step_weights",
-           "target_curves"]
+           "REFINEMENTS", "TUNING_PER_PAIR", "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options",
+           "check_calibration_pairs", "check_exponents", "check_paced_inputs", "check_paces", "choose_knob",
+           "family_guidance", "knob_grid", "knob_name", "pace_axis", "pace_estimate", "paced_calibration", "run_paced",
+           "step_weights", "target_curves"]
 
 PACES = {"fast": 1 / 3, "medium": 1 / 2, "slow": 2 / 3}
 """The paces of the scorecard: the crossing each requests (on the pace axis, module docstring)."""
@@ -86,11 +84,13 @@ PACE_LEVEL = 0.5
 """The target probability whose first crossing is the pace."""
 DEFAULT_EXPONENTS = tuple(2.0 ** (e / 2) for e in range(-3, 4))
 """The exponent grid of the continuous knobs: 2^-1.5 .. 2^1.5 (0.35 .. 2.83), a factor sqrt(2) apart."""
-DEFAULT_CENTRES = tuple(RAMP_HALF_WIDTH + i * (1.0 - 2.0 * RAMP_HALF_WIDTH) / 6 for i in range(7))
-"""The centre grid of the calibrated families' ramp profile: 0.3 .. 0.7 (every centre its ramp allows), 7 points."""
+DEFAULT_CENTRES = tuple(0.2 + 0.075 * i for i in range(9))
+"""The centre grid of the calibrated families' ramp profile: 0.2 .. 0.8, 9 points."""
 REFINEMENTS = 1
 """Secant steps after the grid: the family is run at its chosen knob on the tuning sequences, the measurement joins
 the grid's and the knob is chosen again (continuous knobs only)."""
+TUNING_PER_PAIR = 4
+"""Tuning sequences per transition pair by default (24 for the shipped model's 6 pairs)."""
 TUNING_SEED_OFFSET = 1_000_000
 """Tuning sequence i has id (and seed offset) ``TUNING_SEED_OFFSET + i``: disjoint from the scoring sequences."""
 _RAMP = f"centre c of the requested ramp profile tau(u) = clamp(1/2 + (u - c) / {2 * RAMP_HALF_WIDTH:g}, 0, 1)"
@@ -326,7 +326,7 @@ def _tuning_jobs(context: PacedContext) -> list[tuple[int, tuple[str, str]]]:
     """The tuning sequences: ids from `TUNING_SEED_OFFSET`, cycling over the pairs as the scoring ones do."""
     config = context.setup.config
     pairs = list(dict.fromkeys(p for _, p in context.jobs))
-    count = config.pace_tuning_sequences or 2 * len(pairs)
+    count = config.pace_tuning_sequences or TUNING_PER_PAIR * len(pairs)
     return [(TUNING_SEED_OFFSET + i, pairs[i % len(pairs)]) for i in range(count)]
 
 
@@ -430,7 +430,7 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
         context = replace(context, gt={**context.gt, "all_features": window_features(context.gt_windows, config)})
     jobs = _tuning_jobs(context)
     tuning, seconds = {}, {}
-    for method in PACED_METHODS:
+    for method in config.paced_methods:
         start = time.perf_counter()
         tuning[method] = _tune(context, method, jobs)
         seconds[f"tune {method}"] = time.perf_counter() - start
@@ -438,7 +438,7 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
             + ", ".join(f"{k:.3g}: {c:.3f}" for k, c in zip(tuning[method]["knobs"], tuning[method]["crossings"])))
     chosen: dict[str, dict[str, dict]] = {pace: {} for pace in paces}
     refined: dict[str, dict[str, dict]] = {pace: {} for pace in paces}
-    for method in PACED_METHODS:
+    for method in config.paced_methods:
         start = time.perf_counter()
         for pace in paces:
             chosen[pace][method], refined[pace][method] = _refine(context, method, jobs, tuning[method], PACES[pace])
@@ -448,7 +448,7 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
     paced: dict[str, dict[str, dict]] = {}
     for pace in paces:
         paced[pace] = {}
-        for method in PACED_METHODS:
+        for method in config.paced_methods:
             start = time.perf_counter()
             knob = chosen[pace][method]
             entry = _score(context, method, knob["value"], pace, {k: v for k, v in knob.items() if k != "value"})
@@ -458,7 +458,7 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
             f"{m} {e.get('crossing', math.nan):.3f}" for m, e in paced[pace].items()))
     ids = [i for i, _ in jobs]
     described = {
-        "paces": {p: PACES[p] for p in paces}, "methods": list(PACED_METHODS), "level": PACE_LEVEL,
+        "paces": {p: PACES[p] for p in paces}, "methods": list(config.paced_methods), "level": PACE_LEVEL,
         "axis": "0 = the centre of the source segment, 1 = the centre of the target segment (frames linear); "
                 "crossing: the pooled mean fine-instrument curve's first crossing of 1/2, rise: its 10-90 % rise",
         "knobs": KNOBS, "pace_grid": list(config.pace_grid), "centre_grid": list(DEFAULT_CENTRES),
@@ -525,8 +525,8 @@ def add_paced_options(parser: argparse.ArgumentParser) -> None:
                        help=f"run the scorecard at these paces (default, when given without a value: all of "
                             f"{', '.join(f'{n} = crossing at {v:.3g}' for n, v in PACES.items())})")
     paced.add_argument("--pace-tuning-sequences", type=int, metavar="N",
-                       help="tuning sequences per knob value (default 2 per transition pair; their seeds are disjoint "
-                            "from the scored ones)")
+                       help=f"tuning sequences per knob value (default {TUNING_PER_PAIR} per transition pair; their "
+                            "seeds are disjoint from the scored ones)")
     paced.add_argument("--pace-grid", type=_exponents_arg, default=DEFAULT_EXPONENTS, metavar="A,A,...",
                        help="the warp exponents the continuous knobs are tuned over (default 0.35 .. 2.83, a factor "
                             "sqrt(2) apart)")
