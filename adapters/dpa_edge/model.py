@@ -119,10 +119,15 @@ class DenseFiLM(nn.Module):
         return scale, shift
 
 
-def _film(x: torch.Tensor, scale_shift: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-    """Feature-wise affine ``(scale + 1) * x + shift``."""
+def _add_film(x: torch.Tensor, h: torch.Tensor, scale_shift: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """The residual ``x + film(h)`` with the feature-wise affine ``film(h) = (scale + 1) * h + shift``."""
     scale, shift = scale_shift
-    return (scale + 1) * x + shift
+    return torch.addcmul(x + shift, h, scale + 1)
+
+
+def _rows(scale_shift: tuple[torch.Tensor, torch.Tensor], index: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+    """FiLM parameters of distinct rows, item b taking row ``index[b]`` (None: as they are)."""
+    return scale_shift if index is None else tuple(p.index_select(0, index) for p in scale_shift)
 
 
 class RotaryEncoderLayer(nn.Module):
@@ -179,20 +184,20 @@ class FiLMDecoderLayer(nn.Module):
 
     def forward(self, x: torch.Tensor, memory: torch.Tensor, t: torch.Tensor,
                 index: torch.Tensor | None = None) -> torch.Tensor:
-        """Decode frame tokens (B, L, D) given memory tokens and the FiLM vector (B, D).
+        """Decode frame tokens (B, L, D) given the memory tokens and the FiLM vector.
 
-        The memory is (N, M, D), item b reading row ``index[b]`` (None: N = B, row b).
+        The memory (N, M, D) and the FiLM vector (N, D) are given per distinct condition, item b reading row
+        ``index[b]`` (None: N = B, row b).
         """
         h = self.norm1(x)
         qk = self.rotary(h)
-        attended = self.dropout1(_attention(self.self_attn, qk, qk, h, None))
-        x = x + _film(attended, self.film1(t))
+        x = _add_film(x, self.dropout1(_attention(self.self_attn, qk, qk, h, None)), _rows(self.film1(t), index))
         h = self.norm2(x)
         crossed = _attention(self.multihead_attn, self.rotary(h), self.rotary(memory), memory, index)
-        x = x + _film(self.dropout2(crossed), self.film2(t))
+        x = _add_film(x, self.dropout2(crossed), _rows(self.film2(t), index))
         h = self.norm3(x)
         fed = self.dropout3(self.linear2(self.dropout(F.gelu(self.linear1(h)))))
-        return x + _film(fed, self.film3(t))
+        return _add_film(x, fed, _rows(self.film3(t), index))
 
 
 def _attention(attn: nn.MultiheadAttention, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
@@ -203,12 +208,17 @@ def _attention(attn: nn.MultiheadAttention, query: torch.Tensor, key: torch.Tens
     projections, scaled dot product and attention dropout of `nn.MultiheadAttention`, with its parameters, written
     out (on a CPU, at these sizes, faster than the fused kernel).
     """
-    heads, (w_q, w_k, w_v), (b_q, b_k, b_v) = attn.num_heads, attn.in_proj_weight.chunk(3), attn.in_proj_bias.chunk(3)
-    q, k, v = (F.linear(a, w, b).unflatten(-1, (heads, -1)).transpose(1, 2)
-               for a, w, b in ((query, w_q, b_q), (key, w_k, b_k), (value, w_v, b_v)))
+    heads, dim = attn.num_heads, query.shape[-1]
+    (w_q, w_k, w_v), (b_q, b_k, b_v) = attn.in_proj_weight.chunk(3), attn.in_proj_bias.chunk(3)
+    scale = (dim // heads) ** -0.5  # 1 / sqrt(d), folded into the query's projection
+    if key is query:  # self-attention: the query's and the key's projections in one product
+        q, k = F.linear(query, torch.cat((w_q * scale, w_k)), torch.cat((b_q * scale, b_k))).chunk(2, dim=-1)
+    else:
+        q, k = F.linear(query, w_q * scale, b_q * scale), F.linear(key, w_k, b_k)
+    q, k, v = (a.unflatten(-1, (heads, -1)).transpose(1, 2) for a in (q, k, F.linear(value, w_v, b_v)))
     if index is not None:
         k, v = k.index_select(0, index), v.index_select(0, index)
-    weights = (q @ k.transpose(-1, -2) * q.shape[-1] ** -0.5).softmax(dim=-1)
+    weights = (q @ k.transpose(-1, -2)).softmax(dim=-1)
     out = F.dropout(weights, attn.dropout, training=attn.training) @ v
     return attn.out_proj(out.transpose(1, 2).flatten(-2))
 
@@ -348,8 +358,6 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         else:
             cond_tokens = self._embed_condition(cond, keep_mask, batch, frames)
         film_vector, memory = self._condition(cond_tokens, keep, t, frames, x.dtype)
-        if index is not None:
-            film_vector = film_vector[index]
         if self.config.sigma_data is None:  # EDGE: the network's output is x0
             return self.final_layer(self.seqTransDecoder(self.input_projection(x), memory, film_vector, index))
         c_in, c_skip, c_out = self._preconditioning(t if index is None else t[index], x.dtype)
