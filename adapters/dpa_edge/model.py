@@ -85,6 +85,7 @@ class RotaryEmbedding(nn.Module):
             cache[key] = (angles.cos().to(dtype), angles.sin().to(dtype), turn)
         return cache[key]
 
+
 def _rotate_half(x: torch.Tensor) -> torch.Tensor:
     """Map each adjacent channel pair (a, b) to (-b, a)."""
     pairs = x.unflatten(-1, (-1, 2))
@@ -229,12 +230,14 @@ def _distinct_conditions(ids: torch.Tensor, keep: torch.Tensor,
 
     Items not kept are one condition whatever their class (the null replaces it).
     """
-    rows = torch.stack((keep.double(), torch.where(keep, ids, -1).double(), t.double()), dim=-1)
+    dtype = t.dtype if t.is_floating_point() else torch.long  # exact for the flags, the class ids and t
+    rows = torch.stack((keep.to(dtype), torch.where(keep, ids, -1).to(dtype), t.to(dtype)), dim=-1)
     _, index = torch.unique(rows, dim=0, return_inverse=True)
     positions = torch.arange(len(index), device=index.device)
     first = torch.full((int(index.max()) + 1,), len(index), dtype=torch.long, device=index.device)
     first = first.scatter_reduce(0, index, positions, reduce="amin")
     return ids[first], keep[first], t[first], index
+
 
 class DecoderStack(nn.Module):
     """The decoder layers applied in turn (a module so that the state-dict keys read `stack.{i}`)."""
@@ -425,6 +428,7 @@ class DanceDecoder(ModelMixin, ConfigMixin):
 def _given(keep_mask: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor:
     """The items whose condition is read (checked): all, or those of the explicit keep mask."""
     return torch.ones(batch, dtype=torch.bool, device=device) if keep_mask is None else keep_mask.to(device)
+
 
 def _check_sizes(
     nfeats: int, seq_len: int, latent_dim: int, ff_size: int, num_layers: int, num_heads: int, dropout: float

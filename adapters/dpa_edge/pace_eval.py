@@ -284,13 +284,13 @@ def choose_knob(method: str, knobs: Sequence[float], crossings: Sequence[float],
         return {"value": int(x[i]), "expected_crossing": float(y[i]), "at_grid_edge": bool(
             (i == 0 and target < y[i]) or (i == len(x) - 1 and target > y[i]))}
     fit = isotonic_regression(y).numpy()
-    logs = np.log(x) if knob_name(method) == "exponent" else x
+    axis = np.log(x) if knob_name(method) == "exponent" else x  # interpolated in log a, or in c
     if target <= fit[0] or target >= fit[-1]:
         i = 0 if target <= fit[0] else len(x) - 1
         return {"value": float(x[i]), "expected_crossing": float(fit[i]), "at_grid_edge": True}
     i = int(np.flatnonzero(fit >= target)[0])  # fit[i - 1] < target <= fit[i]
     fraction = (target - fit[i - 1]) / (fit[i] - fit[i - 1])
-    value = logs[i - 1] + fraction * (logs[i] - logs[i - 1])
+    value = axis[i - 1] + fraction * (axis[i] - axis[i - 1])
     return {"value": float(np.exp(value) if knob_name(method) == "exponent" else value),
             "expected_crossing": float(target), "at_grid_edge": False}
 
