@@ -4,10 +4,13 @@ A sampler's step calls the model once with every segment's passes: B sequences x
 target and the null condition), all at one timestep, so a call holds three distinct conditions whatever its size.
 This times that call (fastest and median of ``--repeats``, after a warm-up) at ``--items`` sizes, and checks the
 outputs are finite; ``--bf16`` also times the call under CPU bfloat16 autocast and prints its largest error relative
-to the float32 output's largest value. Run it against another checkout of the repository by putting that checkout
-first on the path:
+to the float32 output's largest value. ``--chunks`` times each call split as the sampler splits it under
+``max_batch_size`` (the fewest chunks of at most that many items, of equal sizes), interleaved: the choice of
+`dpa_edge.sampling.CPU_MODEL_CALL_SEGMENTS`. Run it against another checkout of the repository by putting that
+checkout first on the path:
 
     python benchmarks/bench_edge_model.py [--threads 1] [--repeats 20] [--items 30,255,600] [--bf16]
+    python benchmarks/bench_edge_model.py --items 221,444 --chunks 32,64,128,160,444 [--repeats 8]
     PYTHONPATH=OTHER:OTHER/adapters python benchmarks/bench_edge_model.py   # the same, another version's model
 """
 
@@ -46,18 +49,45 @@ def time_call(model: torch.nn.Module, items: int, repeats: int, bf16: bool = Fal
     return min(times), statistics.median(times), out
 
 
+def time_chunks(model: torch.nn.Module, items: int, chunks: list[int], repeats: int) -> dict[int, list[float]]:
+    """Seconds of one call of `items` split into the fewest chunks of at most c items (equal sizes), for each c."""
+    x, t, cond, keep = call_inputs(model, items)
+    times: dict[int, list[float]] = {c: [] for c in chunks}
+    with torch.no_grad():
+        model(x, t, cond, keep_mask=keep)
+        for r in range(repeats):
+            for c in chunks if r % 2 else chunks[::-1]:  # interleaved, alternating the order
+                parts = -(-items // c)
+                cuts = [i * items // parts for i in range(parts + 1)]
+                start = time.perf_counter()
+                for a, b in zip(cuts, cuts[1:]):
+                    model(x[a:b], t[a:b], cond[a:b], keep_mask=keep[a:b])
+                times[c].append(time.perf_counter() - start)
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per size (default 20)")
     parser.add_argument("--items", default="30,255,600", help="comma-separated call sizes (default 30,255,600)")
     parser.add_argument("--bf16", action="store_true", help="also time CPU bfloat16 autocast and its error")
+    parser.add_argument("--chunks", default=None, metavar="C,C,...",
+                        help="time each call split into chunks of at most C items (the sampler's max_batch_size)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = load_motion_model(None).model.eval()
     sizes = [int(v) for v in args.items.split(",")]
     print(f"shipped model ({sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters, "
           f"{model.config.seq_len} frames), {args.threads} thread(s), fastest (median) of {args.repeats}")
+    if args.chunks:
+        chunks = [int(v) for v in args.chunks.split(",")]
+        print(f"{'items':>6} {'chunk <=':>8} {'ms/call':>16} {'ms/item':>9}")
+        for items in sizes:
+            for c, times in time_chunks(model, items, chunks, args.repeats).items():
+                print(f"{items:>6} {c:>8} {min(times) * 1e3:>8.1f} ({statistics.median(times) * 1e3:>6.1f}) "
+                      f"{min(times) * 1e3 / items:>9.3f}")
+        return
     print(f"{'items':>6} {'ms/call':>16} {'ms/item':>9}" + (f" {'bf16 ms/call':>18} {'rel. error':>10}" if args.bf16
                                                           else ""))
     for items in sizes:

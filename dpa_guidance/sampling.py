@@ -117,7 +117,8 @@ class LongRangeSampler:
         segment_length: frames per segment ``L``.
         overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L`` (EDGE: L/2).
         root_channels: feature channels of the root translation (for root alignment).
-        max_batch_size: split the model call (B * (3K - 2) segments) into chunks of this size.
+        max_batch_size: split the model call (B * (3K - 2) segments) into the fewest chunks of at most this
+            size, of equal sizes (to one).
         use_clipped_model_output: passed to schedulers that take it (EDGE re-derives eps from the
             clipped x0).
         stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching.STITCHINGS`); None
@@ -461,10 +462,10 @@ class LongRangeSampler:
         NaN and inf are the caller's to check (`_FiniteCheck`).
         """
         n = x.shape[0]
-        chunk = self.max_batch_size or n
+        parts = -(-n // self.max_batch_size) if self.max_batch_size else 1
+        cuts = [i * n // parts for i in range(parts + 1)]  # sizes within one of each other: 26 by 7 -> 6 7 6 7
         ts = t.expand(n)
-        outs = [self._call_chunk(x[i : i + chunk], ts[i : i + chunk], cond[i : i + chunk], suspect_batch_axis)
-                for i in range(0, n, chunk)]
+        outs = [self._call_chunk(x[a:b], ts[a:b], cond[a:b], suspect_batch_axis) for a, b in zip(cuts, cuts[1:])]
         out = torch.cat(outs) if len(outs) > 1 else outs[0]
         if out.shape != x.shape:
             raise ValueError(f"model_fn must return a prediction shaped like x {tuple(x.shape)}, "

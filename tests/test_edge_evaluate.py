@@ -171,6 +171,7 @@ def test_compare_end_to_end_writes_every_method(tiny_run, tmp_path):
     config = results["config"]
     assert config["num_sequences"] == 2 and config["windows_per_sequence"] == 3
     assert config["pairs"] == ["everyday->dance", "everyday->jump"]
+    assert config["max_batch_size"] == 128  # the CPU's default, as resolved (dpa_edge.sampling)
     path = evaluate.write_json(results, tmp_path / "out.json")
     loaded = json.loads(path.read_text())
     assert set(loaded) == {"ground_truth", "methods", "config"}
@@ -500,3 +501,36 @@ def test_classifier_folders_fall_back_to_the_models_cache():
     assert evaluate.classifier_folders(None, "none", 10, 150, classes, "m")[1:] == (None, False)
     shipped = evaluate.classifier_folders(None, None, 10, 30, ("everyday", "dance"), "m")
     assert shipped[:2] == (evaluate.DEFAULT_CLASSIFIER_DIR, evaluate.DEFAULT_FINE_CLASSIFIER_DIR)
+
+
+def test_tasks_in_turns_run_once_each_and_every_result_comes_back_in_order():
+    from dpa_edge.eval_generation import in_turns
+
+    calls = []
+    done = in_turns({name: (lambda name=name: calls.append(name) or name.upper()) for name in ("b", "a", "c")})
+    assert calls == ["b", "a", "c"] and list(done) == ["b", "a", "c"]
+    assert [result for result, _ in done.values()] == ["B", "A", "C"] and all(s >= 0 for _, s in done.values())
+
+
+@pytest.mark.slow
+def test_two_processes_share_the_tasks_in_turns(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "turns.py"
+    script.write_text(
+        "import json, sys\n"
+        "from dpa_edge.eval_generation import in_turns, process_state\n"
+        "rank = process_state().process_index\n"
+        "done = in_turns({name: (lambda: rank) for name in 'abc'})\n"
+        "out = {'rank': rank, 'done': {k: v[0] for k, v in done.items()}}\n"
+        "open(sys.argv[1] + f'/rank{rank}.json', 'w').write(json.dumps(out))\n")
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", str(script), str(tmp_path)]
+    ran = subprocess.run(command, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    lines = [json.loads((tmp_path / f"rank{rank}.json").read_text()) for rank in (0, 1)]
+    assert sorted(line["rank"] for line in lines) == [0, 1]
+    for line in lines:  # task i ran on process i mod 2, and every process has every result
+        assert line["done"] == {"a": 0, "b": 1, "c": 0}

@@ -228,6 +228,17 @@ def test_extract_features_aist_equals_parts() -> None:
     np.testing.assert_array_equal(geometric, metrics.manual_features(positions))
 
 
+def test_a_batch_has_every_clips_own_features_bit_for_bit() -> None:
+    rng = np.random.default_rng(6)  # the manual features run on the whole batch at once: the same as one by one
+    clips = np.concatenate([rng.normal(scale=0.3, size=(5, 12, 24, 3)), np.repeat(rest_pose()[None, None], 12, 1)])
+    kinetic, geometric = metrics.extract_features(clips, fps=30)
+    for clip, k, m in zip(clips, kinetic, geometric):
+        one = metrics.extract_features(clip, fps=30)
+        np.testing.assert_array_equal(k, one[0])
+        np.testing.assert_array_equal(m, one[1])
+        np.testing.assert_array_equal(m, metrics.manual_features(clip))
+
+
 @pytest.mark.parametrize(("num_joints", "dims"), [(24, (240, 345)), (22, (220, 294))])
 def test_paper_feature_set(num_joints: int, dims: tuple[int, int]) -> None:
     pose = rest_pose()[:num_joints]

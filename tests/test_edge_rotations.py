@@ -48,6 +48,9 @@ def test_6d_is_invariant_to_row_scale_and_row1_component(dtype):
     torch.testing.assert_close(rot.rotation_6d_to_matrix(distorted), matrix, atol=1e-4, rtol=0)
     # the first row's direction is kept exactly
     torch.testing.assert_close(matrix[:, 0], torch.nn.functional.normalize(d6[:, :3], dim=-1))
+    # the projection onto proper rotations' 6D vectors is the matrix's first two rows, bit for bit
+    projected = rot.matrix_to_rotation_6d(rot.rotation_6d_to_matrix(distorted))
+    assert torch.equal(rot.orthonormalize_6d(distorted), projected)
 
 
 @pytest.mark.parametrize("dtype", DTYPES)

@@ -11,6 +11,7 @@ from dpa_edge.representation import (
     sampler_root_channels,
 )
 from dpa_edge.sampling import (
+    CPU_MODEL_CALL_SEGMENTS,
     NULL_CLASS,
     edge_sampling_preset,
     keep_mask_from_condition,
@@ -124,6 +125,9 @@ def test_edge_preset_glue():
     with pytest.raises(ValueError, match=r"`segment_length` must be in \[1, 16\]"):
         edge_sampling_preset(_class_model(), segment_length=20)
     assert preset.sampler.denoised_fn is None  # EDGE's sampler as it is
+    # model calls in chunks of at most CPU_MODEL_CALL_SEGMENTS on a CPU (faster there); a given size is kept
+    assert preset.sampler.max_batch_size == CPU_MODEL_CALL_SEGMENTS
+    assert edge_sampling_preset(_class_model(), max_batch_size=7).sampler.max_batch_size == 7
     x = torch.randn(64, F, generator=torch.Generator().manual_seed(0))
     normalizer = MinMaxNormalizer.fit(x)
     projected = edge_sampling_preset(_class_model(), normalizer=normalizer).sampler

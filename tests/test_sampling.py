@@ -142,7 +142,8 @@ def test_one_model_call_per_step_skips_pinned_predictions_and_chunks():
     chunked = CountingModel(counting.model)
     sampler = LongRangeSampler(chunked, sched, segment_length=L, overlap=OV, max_batch_size=7)
     result = run(sampler, ControlEnergyGuidance(), K=5, B=2, steps=3)
-    assert chunked.calls == 3 * 4  # 26 items in chunks of 7
+    assert chunked.calls == 3 * 4  # 26 items in the fewest chunks of at most 7, of equal sizes to one
+    assert [len(c) for c in chunked.conds[:4]] == [6, 7, 6, 7]
     torch.testing.assert_close(result.segments, full.segments)
 
 

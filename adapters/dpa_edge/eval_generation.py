@@ -3,14 +3,16 @@
 One sampler (EDGE's DDIM, overlap L/2, `make_sampler`), one guider per method (`dpa_edge.methods.make_guidance`)
 with the same guidance scale, knobs and stitching. Generation shards the sequences over `accelerate` processes
 (``accelerate launch -m dpa_edge.evaluate`` on GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs);
-each process runs a slice of the sequences, the main process gathers them (`generate`). Every sequence has its own
-initial-noise seed; the step noise (eta = 1) of a ``sample()`` call is seeded by the call's first sequence, so the
-results depend on the process count and `CompareConfig.batch_size` (how sequences are grouped into calls), and on
-nothing else.
+each process runs a slice of the sequences and every process gathers them (`generate`); the processes score the rows
+in turns (`in_turns`). Every sequence has its own initial-noise seed; the step noise (eta = 1) of a ``sample()`` call
+is seeded by the call's first sequence, so the results depend on the process count and `CompareConfig.batch_size`
+(how sequences are grouped into calls), and on nothing else (the model calls' chunks change them by float rounding
+at most).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -22,7 +24,7 @@ from accelerate.utils import gather_object
 from dpa_edge.methods import make_guidance
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
-from dpa_edge.sampling import make_model_fn
+from dpa_edge.sampling import default_max_batch_size, make_model_fn
 from dpa_guidance import LongRangeSampler, edge_scheduler
 
 if TYPE_CHECKING:
@@ -115,6 +117,21 @@ def generate(setup: Generation, method: str, jobs: list[tuple[int, tuple[str, st
     return sorted(gather_object(local), key=lambda record: record["id"])
 
 
+def in_turns(tasks: dict[str, Callable[[], Any]]) -> dict[str, tuple[Any, float]]:
+    """Every task run once, task i on process i mod P: ``{name: (result, seconds)}`` on every process, in order.
+
+    The scoring of the comparison's rows, shared out instead of queued on the main process while the others wait.
+    """
+    state = process_state()
+    mine = {}
+    for i, (name, task) in enumerate(tasks.items()):
+        if i % state.num_processes == state.process_index:
+            start = time.perf_counter()
+            mine[name] = (task(), time.perf_counter() - start)
+    done = {name: value for part in gather_object([mine]) for name, value in part.items()}
+    return {name: done[name] for name in tasks}
+
+
 def process_state() -> PartialState:
     """The `accelerate` process state; on a machine without CUDA, CPU processes (``torchrun``)."""
     return PartialState(cpu=not torch.cuda.is_available())
@@ -129,7 +146,8 @@ def make_sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, confi
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
-                            overlap=length // 2, root_channels=root_channels, max_batch_size=config.max_batch_size,
+                            overlap=length // 2, root_channels=root_channels,
+                            max_batch_size=config.max_batch_size or default_max_batch_size(model),
                             use_clipped_model_output=True,
                             denoised_fn=rotation_projection(normalizer)
                             if normalizer is not None and config.rotation_projection else None)

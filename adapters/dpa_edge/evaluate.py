@@ -34,6 +34,7 @@ This module holds `CompareConfig`, `compare` and its command line (``dpa-motion 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
@@ -53,7 +54,7 @@ from dpa_edge.classifier import (  # the folders and loader re-exported: the ben
     load_classifier,
 )
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.eval_generation import Generation, check_inputs, generate, make_sampler, process_state
+from dpa_edge.eval_generation import Generation, check_inputs, generate, in_turns, make_sampler, process_state
 from dpa_edge.eval_inputs import (
     CompareInputs,
     Instrument,
@@ -137,7 +138,8 @@ class CompareConfig:
         frame_time: ``"data"`` (1/fps of the data) or ``"reference"`` (1/60, the references').
         feature_set: ``"aist"`` (the references') or ``"paper"`` (the reconstruction).
         diversity_pairs: ``None`` for all pairs (Bailando), else the number of sampled pairs.
-        batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call.
+        batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call (None: the default
+            for the model's device, `dpa_edge.sampling.default_max_batch_size`).
         gt_block: consecutive data windows per block of the disjoint GT halves.
         monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
         methods: the methods to run (a subset of `METHODS` + `DIAGNOSTIC_METHODS`).
@@ -175,7 +177,7 @@ class CompareConfig:
     feature_set: str = "aist"
     diversity_pairs: int | None = None
     batch_size: int = 64
-    max_batch_size: int | None = 1024
+    max_batch_size: int | None = None
     gt_block: int = 6
     monotone_tolerance: float = 0.1
     methods: tuple[str, ...] = METHODS
@@ -231,7 +233,7 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
             classifier: MotionClassifier, config: CompareConfig | None = None,
             fine_classifier: MotionClassifier | None = None, calibration: Calibration | None = None,
             say: Callable[[str], None] | None = None) -> dict:
-    """Run the protocol (module docstring) for every method of ``config.methods``; scored on the main process.
+    """Run the protocol (module docstring) for every method of ``config.methods``; scored in turns by the processes.
 
     Args:
         model: the class-conditioned denoiser, in eval mode.
@@ -271,20 +273,25 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     model.to(state.device)
     setup = Generation(make_sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
                         null_condition(model), model.config.nfeats, config, state.device)
-    results, timing = {}, {}
+    generated, timing = {}, {}
     conditions = held_target_conditions(setup, config.hold_target) if config.hold_target > 1 else None
     for method in config.methods:
         start = time.perf_counter()
         records = generate(setup, method, jobs, conditions)
         for record in records:  # the held segments mix (target, target): report them as target weight 1
             record["weights"][:, config.num_segments - config.hold_target :] = 1.0
-        if state.is_main_process:
-            results[method] = score_method(records, normalizer, classifier, gt, config, length, fine_classifier)
+        generated[method] = records
         timing[method] = time.perf_counter() - start
+    scored = in_turns({method: functools.partial(score_method, records, normalizer, classifier, gt, config, length,
+                                                 fine_classifier) for method, records in generated.items()})
+    results = {method: scores for method, (scores, _) in scored.items()} if state.is_main_process else {}
+    for method, (_, seconds) in scored.items():  # a row's seconds: its generation and its scoring
+        timing[method] += seconds
     context = RowContext(setup, normalizer, classifier, gt_windows, gt, cover, jobs, length, fine_classifier)
     extra = extra_rows(context, classes, results, timing)
     add_gradualness({m: s for m, s in results.items() if m != "mdpa-timeline"})
     described = describe_protocol(config, length, pairs, counts, gt, fine_classifier)
+    described["max_batch_size"] = setup.sampler.max_batch_size  # as resolved for the device
     out = {"ground_truth": gt["row"], "methods": results, "config": {**described, **extra, "seconds": timing}}
     if config.paces is not None:
         paced_context = PacedContext(setup, normalizer, classifier, fine_classifier, gt_windows, gt, cover, jobs,

@@ -289,8 +289,8 @@ _Points = list[np.ndarray]
 
 
 def _project(vectors: np.ndarray, onto: np.ndarray) -> np.ndarray:
-    """Row-wise ``vectors . onto / |onto|``."""
-    return np.einsum("fc,fc->f", vectors, onto) / np.linalg.norm(onto, axis=-1)
+    """Row-wise ``vectors . onto / |onto|`` over the last axis."""
+    return np.einsum("...c,...c->...", vectors, onto) / np.linalg.norm(onto, axis=-1)
 
 
 def _plane(now: _Points, before: _Points, threshold: float) -> np.ndarray:
@@ -309,7 +309,7 @@ def _angle(now: _Points, before: _Points, bounds: tuple[float, float]) -> np.nda
     """The angle between j2 - j1 and k2 - k1 lies strictly inside `bounds` (degrees)."""
     j1, j2, k1, k2 = now
     j, k = j2 - j1, k2 - k1
-    cosine = np.einsum("fc,fc->f", j, k) / (np.linalg.norm(j, axis=-1) * np.linalg.norm(k, axis=-1))
+    cosine = np.einsum("...c,...c->...", j, k) / (np.linalg.norm(j, axis=-1) * np.linalg.norm(k, axis=-1))
     angle = np.degrees(np.arccos(cosine))
     return (bounds[0] < angle) & (angle < bounds[1])
 
@@ -344,13 +344,13 @@ _PRIMITIVES: dict[str, Callable[[_Points, _Points, Any], np.ndarray]] = {
 
 
 def _point(frames: np.ndarray, name: str) -> np.ndarray:
-    """Joint or virtual point `name` in each frame of (F, J, 3), as (F, 3); y_min is over the given joints."""
+    """Joint or virtual point `name` in each frame of (..., F, J, 3), as (..., F, 3); y_min is over the given joints."""
     if name in _FIXED_POINTS:
-        return np.broadcast_to(np.asarray(_FIXED_POINTS[name]), (len(frames), 3))
+        return np.broadcast_to(np.asarray(_FIXED_POINTS[name]), frames.shape[:-2] + (3,))
     if name == "y_min":
         lowest = frames[..., 1].min(axis=-1)
         return np.stack([np.zeros_like(lowest), lowest, np.zeros_like(lowest)], axis=-1)
-    return frames[:, _JOINT_INDEX[name]]
+    return frames[..., _JOINT_INDEX[name], :]
 
 
 def manual_features(positions: Any) -> np.ndarray:
@@ -368,19 +368,27 @@ def manual_features(positions: Any) -> np.ndarray:
     Returns:
         (32,) float64 array, each in [0, 1].
     """
-    positions = _as_positions(positions, min_frames=2)
-    if positions.shape[1] not in MANUAL_JOINT_COUNTS:
+    return _manual_features(_check_manual_joints(_as_positions(positions, min_frames=2)))
+
+
+def _check_manual_joints(positions: np.ndarray) -> np.ndarray:
+    if positions.shape[-2] not in MANUAL_JOINT_COUNTS:
         raise ValueError(
-            f"`positions` must have one of {MANUAL_JOINT_COUNTS} SMPL joints, got {positions.shape[1]}"
+            f"`positions` must have one of {MANUAL_JOINT_COUNTS} SMPL joints, got {positions.shape[-2]}"
         )
-    current, previous = positions[1:], positions[:-1]
-    features = np.empty((len(current), NUM_MANUAL_FEATURES), dtype=bool)
+    return positions
+
+
+def _manual_features(positions: np.ndarray) -> np.ndarray:
+    """`manual_features` of checked (..., T, J, 3) positions, (..., 32): a batch of clips in one pass per feature."""
+    current, previous = positions[..., 1:, :, :], positions[..., :-1, :, :]
+    features = np.empty(current.shape[:-2] + (NUM_MANUAL_FEATURES,), dtype=bool)
     with np.errstate(divide="ignore", invalid="ignore"):  # degenerate geometry is False, as in the reference
         for column, (primitive, names, threshold) in enumerate(_MANUAL_FEATURES):
             now = [_point(current, name) for name in names]
             before = [_point(previous, name) for name in names]
-            features[:, column] = _PRIMITIVES[primitive](now, before, threshold)
-    return features.mean(axis=0)
+            features[..., column] = _PRIMITIVES[primitive](now, before, threshold)
+    return features.mean(axis=-2)
 
 
 # the paper's feature set (reconstruction)
@@ -405,11 +413,10 @@ def _paper_geometric(positions: np.ndarray) -> np.ndarray:
 
 def _clip_features(
     positions: np.ndarray, feature_set: str, fps: float, acceleration: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """(kinetic, geometric) features of one (T, J, 3) clip."""
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(kinetic, geometric) features of one (T, J, 3) clip; ``"aist"``'s geometric: None (`_manual_features`)."""
     if feature_set == "aist":
-        kinetic = kinetic_features(positions, frame_time=1 / fps, acceleration=acceleration)
-        return kinetic, manual_features(positions)
+        return kinetic_features(positions, frame_time=1 / fps, acceleration=acceleration), None
     if positions.shape[1] < 2:
         raise ValueError(
             f"`positions` needs at least 2 joints for pairwise distances, got {positions.shape[1]}"
@@ -442,14 +449,16 @@ def extract_features(
     check_choice("acceleration", acceleration, ACCELERATIONS)
     fps = _check_positive(fps, "fps")
     array = _as_array(positions, "positions")
-    if array.ndim == 3:
-        return _clip_features(_as_positions(array, min_frames=3), feature_set, fps, acceleration)
-    if array.ndim != 4 or len(array) == 0:
+    if array.ndim not in (3, 4) or len(array) == 0:
         raise ValueError(f"`positions` must be (T, J, 3) or (N, T, J, 3), got shape {array.shape}")
-    pairs = [
-        _clip_features(_as_positions(clip, min_frames=3), feature_set, fps, acceleration) for clip in array
-    ]
-    return np.stack([k for k, _ in pairs]), np.stack([m for _, m in pairs])
+    clips = [_as_positions(clip, min_frames=3) for clip in (array[None] if array.ndim == 3 else array)]
+    pairs = [_clip_features(clip, feature_set, fps, acceleration) for clip in clips]
+    kinetic = np.stack([k for k, _ in pairs])
+    if feature_set == "aist":
+        geometric = _manual_features(_check_manual_joints(np.stack(clips)))
+    else:
+        geometric = np.stack([m for _, m in pairs])
+    return (kinetic[0], geometric[0]) if array.ndim == 3 else (kinetic, geometric)
 
 
 # distribution metrics

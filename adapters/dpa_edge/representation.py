@@ -16,7 +16,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from dpa_edge.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from dpa_edge.rotations import matrix_to_rotation_6d, orthonormalize_6d, rotation_6d_to_matrix
 from dpa_edge.skeleton import Skeleton, forward_kinematics
 
 __all__ = [
@@ -186,7 +186,7 @@ def rotation_projection(normalizer: MinMaxNormalizer) -> Callable[[torch.Tensor]
         scale = normalizer.scale[start:].to(x)
         offset = normalizer.offset[start:].to(x)
         rotations = (x[..., start:].clamp(lo, hi) - offset) / scale  # unnormalised, as `unnormalize` does
-        rotations = matrix_to_rotation_6d(rotation_6d_to_matrix(rotations.unflatten(-1, (-1, 6)))).flatten(-2)
+        rotations = orthonormalize_6d(rotations.unflatten(-1, (-1, 6))).flatten(-2)
         rotations = rotations * scale + offset
         if normalizer.clip:
             rotations = rotations.clamp(lo, hi)

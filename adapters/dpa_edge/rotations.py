@@ -21,6 +21,7 @@ __all__ = [
     "matrix_to_axis_angle",
     "matrix_to_quaternion",
     "matrix_to_rotation_6d",
+    "orthonormalize_6d",
     "quaternion_multiply",
     "quaternion_normalize",
     "quaternion_to_axis_angle",
@@ -53,12 +54,25 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     The result does not depend on the scale of either row (nor on the part of row 2 along row 1), so a
     network's raw 6D output always maps to a proper rotation.
     """
+    row1, row2 = _gram_schmidt_rows(d6)
+    row3 = torch.linalg.cross(row1, row2, dim=-1)
+    return torch.stack((row1, row2, row3), dim=-2)
+
+
+def orthonormalize_6d(d6: torch.Tensor) -> torch.Tensor:
+    """6D rotations (..., 6) made those of proper rotations: the first two rows of `rotation_6d_to_matrix`.
+
+    Equal to ``matrix_to_rotation_6d(rotation_6d_to_matrix(d6))`` bit for bit, without the third row.
+    """
+    return torch.cat(_gram_schmidt_rows(d6), dim=-1)
+
+
+def _gram_schmidt_rows(d6: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row 1 normalised, row 2 made orthogonal to it and normalised, each (..., 3)."""
     _check_last_dims(d6, "d6", (6,))
     row1 = torch.nn.functional.normalize(d6[..., :3], dim=-1)
     row2 = d6[..., 3:] - (row1 * d6[..., 3:]).sum(-1, keepdim=True) * row1
-    row2 = torch.nn.functional.normalize(row2, dim=-1)
-    row3 = torch.linalg.cross(row1, row2, dim=-1)
-    return torch.stack((row1, row2, row3), dim=-2)
+    return row1, torch.nn.functional.normalize(row2, dim=-1)
 
 
 def quaternion_normalize(quaternion: torch.Tensor) -> torch.Tensor:

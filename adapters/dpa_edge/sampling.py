@@ -25,8 +25,17 @@ DEFAULT_STITCHING = "crossfade"
 """How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
 raised cosine (`dpa_guidance.stitching`); ``"copy"`` is EDGE's own and jolts at every seam (docs/findings.md)."""
 
+CPU_MODEL_CALL_SEGMENTS = 128
+"""The most segment passes per model call on a CPU, `edge_sampling_preset`'s and the evaluation's default there.
+
+The shipped model's call costs 15-20 % less per segment pass in chunks of 64 to 160 than in one call of 220 to 440
+(benchmarks/bench_edge_model.py --chunks; docs/findings.md, section 4): its activations stay in a core's cache. A
+model of EDGE's sizes is compute-bound and indifferent to the chunk from about 10 passes up."""
+
 __all__ = [
+    "CPU_MODEL_CALL_SEGMENTS",
     "NULL_CLASS",
+    "default_max_batch_size",
     "edge_sampling_preset",
     "keep_mask_from_condition",
     "make_model_fn",
@@ -91,6 +100,11 @@ def make_model_fn(model: DanceDecoder) -> Callable[[torch.Tensor, torch.Tensor, 
     return model_fn
 
 
+def default_max_batch_size(model: DanceDecoder) -> int | None:
+    """Segment passes per model call for `model`'s device: `CPU_MODEL_CALL_SEGMENTS` on a CPU, no limit elsewhere."""
+    return CPU_MODEL_CALL_SEGMENTS if model.device.type == "cpu" else None
+
+
 def edge_sampling_preset(
     model: DanceDecoder,
     segment_length: int | None = None,
@@ -104,7 +118,8 @@ def edge_sampling_preset(
     Args:
         model: the denoiser, in eval mode.
         segment_length: frames per segment (default the model's `seq_len`).
-        max_batch_size: split each model call into chunks of this many segments.
+        max_batch_size: split each model call into chunks of at most this many segments (None: the default for
+            the model's device, `default_max_batch_size`).
         root_channels: root position channels for the overlap cost's alignment; ignored when `normalizer` is
             given (then `dpa_edge.representation.sampler_root_channels(normalizer)`: none for a root-velocity
             model).
@@ -119,6 +134,8 @@ def edge_sampling_preset(
     model_fn = make_model_fn(model)
     if normalizer is not None:
         root_channels = sampler_root_channels(normalizer)
+    if max_batch_size is None:
+        max_batch_size = default_max_batch_size(model)
     preset = edge_preset(model_fn, segment_length=length, root_channels=tuple(root_channels),
                          max_batch_size=max_batch_size, stitching=stitching)
     if normalizer is not None:
