@@ -6,11 +6,13 @@ This times that call (fastest and median of ``--repeats``, after a warm-up) at `
 outputs are finite; ``--bf16`` also times the call under CPU bfloat16 autocast and prints its largest error relative
 to the float32 output's largest value. ``--chunks`` times each call split as the sampler splits it under
 ``max_batch_size`` (the fewest chunks of at most that many items, of equal sizes), interleaved: the choice of
-`dpa_edge.sampling.CPU_MODEL_CALL_SEGMENTS`. Run it against another checkout of the repository by putting that
-checkout first on the path:
+`dpa_edge.sampling.CPU_MODEL_CALL_SEGMENTS`; ``--edge-sizes`` times a class model of EDGE's sizes instead (width
+512, 150 frames, 8 layers, 139 features, 7 classes; random weights, seed 0). Run it against another checkout of the
+repository by putting that checkout first on the path:
 
     python benchmarks/bench_edge_model.py [--threads 1] [--repeats 20] [--items 30,255,600] [--bf16]
     python benchmarks/bench_edge_model.py --items 221,444 --chunks 32,64,128,160,444 [--repeats 8]
+    python benchmarks/bench_edge_model.py --edge-sizes --items 40 --chunks 2,5,10,20,40 --repeats 3
     PYTHONPATH=OTHER:OTHER/adapters python benchmarks/bench_edge_model.py   # the same, another version's model
 """
 
@@ -24,6 +26,7 @@ import torch
 from torch import Tensor
 
 from dpa_edge.cli import load_motion_model
+from dpa_edge.model import DanceDecoder
 
 
 def call_inputs(model: torch.nn.Module, items: int) -> tuple[torch.Tensor, ...]:
@@ -74,11 +77,18 @@ def main() -> None:
     parser.add_argument("--bf16", action="store_true", help="also time CPU bfloat16 autocast and its error")
     parser.add_argument("--chunks", default=None, metavar="C,C,...",
                         help="time each call split into chunks of at most C items (the sampler's max_batch_size)")
+    parser.add_argument("--edge-sizes", action="store_true",
+                        help="a class model of EDGE's sizes with random weights instead of the shipped model")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    model = load_motion_model(None).model.eval()
+    if args.edge_sizes:
+        torch.manual_seed(0)
+        model = DanceDecoder(nfeats=139, num_classes=7, cond_feature_dim=None, dropout=0.0).eval()
+    else:
+        model = load_motion_model(None).model.eval()
     sizes = [int(v) for v in args.items.split(",")]
-    print(f"shipped model ({sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters, "
+    name = "EDGE-sized model (random weights)" if args.edge_sizes else "shipped model"
+    print(f"{name} ({sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters, "
           f"{model.config.seq_len} frames), {args.threads} thread(s), fastest (median) of {args.repeats}")
     if args.chunks:
         chunks = [int(v) for v in args.chunks.split(",")]
