@@ -15,13 +15,17 @@ inside the model (what the model calls themselves cost on this CPU). It also tim
 prebuilt K x K systems, B = 64, K = 16) and the construction of the system. ``--clock cpu`` measures the
 process's CPU time instead of wall time: with ``--threads 1`` it does not count the waits of a shared CPU.
 
+``--model null`` replaces the transformer by ``tanh(x)``, a model that costs next to nothing: the fastest times are
+then the sampler's own work with its data and code still in the caches (what the same work costs after a real
+model's call, which evicts them, is the real model's "outside" time).
+
 ``--mode scaling`` samples the whole sequence with M-DPA (exact) for K = 2 .. 64 at batch 1 and 8, each in a
 fresh process, and prints the time and the peak memory it adds (peak RSS over the RSS before sampling), per
 segment too, and the time outside the model per segment and step: all should stay flat in K. On a CPU the model's
 own time per sequence grows with the batch it is given (its activations leave the caches); ``--max-batch N``
 splits its calls into chunks of N sequences (`LongRangeSampler`'s ``max_batch_size``).
 
-    python benchmarks/bench_sampler.py [--repeats 5] [--threads 2] [--clock wall|cpu]
+    python benchmarks/bench_sampler.py [--repeats 5] [--threads 2] [--clock wall|cpu] [--model transformer|null]
     python benchmarks/bench_sampler.py --mode scaling [--steps 4] [--threads 2] [--clock wall|cpu] [--max-batch N]
 """
 
@@ -139,9 +143,16 @@ def make_runners(model_fn: TimedModel) -> dict:
     return runners
 
 
-def bench_sampling(repeats: int, steps: int = STEPS) -> None:
+class NullDenoiser(nn.Module):
+    """``tanh(x)``: a model that costs next to nothing, so that a run's time is the sampler's own (``--model null``)."""
+
+    def forward(self, x, t, cond):
+        return torch.tanh(x)
+
+
+def bench_sampling(repeats: int, steps: int = STEPS, model_name: str = "transformer") -> None:
     torch.manual_seed(0)
-    model = TinyDenoiser().eval()
+    model = (TinyDenoiser() if model_name == "transformer" else NullDenoiser()).eval()
     params = sum(p.numel() for p in model.parameters())
     model_fn = TimedModel(model)
     runners = make_runners(model_fn)
@@ -158,8 +169,9 @@ def bench_sampling(repeats: int, steps: int = STEPS) -> None:
             wall[name].append(clock() - start)
             inside[name].append(model_fn.seconds)
     bound = (3 * SEGMENTS - 2) / (2 * SEGMENTS)
-    print(f"model: {params / 1e6:.2f} M parameters; batch {BATCH}, K={SEGMENTS}, L={LENGTH}, overlap {OVERLAP}, "
-          f"D={CHANNELS}, {steps} DDIM steps, {torch.get_num_threads()} threads, {repeats} interleaved runs each, "
+    print(f"model: {model_name}, {params / 1e6:.2f} M parameters; batch {BATCH}, K={SEGMENTS}, L={LENGTH}, "
+          f"overlap {OVERLAP}, D={CHANNELS}, {steps} DDIM steps, {torch.get_num_threads()} threads, {repeats} "
+          "interleaved runs each, "
           f"{'CPU' if clock is time.process_time else 'wall'} time")
     print(f"  ratio: over two-pass sampling (fastest / fastest, median / median); bound (3K-2)/(2K) = {bound:.4f}, "
           f"bound + 5 % = {1.05 * bound:.4f}")
@@ -286,6 +298,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help=f"DDIM steps (default {STEPS}; --mode scaling: 4)")
     parser.add_argument("--max-batch", type=int, default=None, metavar="N",
                         help="--mode scaling: the sampler's max_batch_size (model calls of at most N sequences)")
+    parser.add_argument("--model", choices=("transformer", "null"), default="transformer",
+                        help="--mode sampling: the benchmark's transformer (default) or tanh(x), the sampler alone")
     parser.add_argument("--segments", type=int, default=SEGMENTS, help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -299,7 +313,7 @@ def main() -> None:
         bench_scaling(args.steps or 4, args.repeats or 1, args.threads, args.clock, args.max_batch)
     else:
         bench_solver()
-        bench_sampling(args.repeats or 5, args.steps or STEPS)
+        bench_sampling(args.repeats or 5, args.steps or STEPS, args.model)
 
 
 if __name__ == "__main__":
