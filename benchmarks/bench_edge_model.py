@@ -27,6 +27,7 @@ from torch import Tensor
 
 from dpa_edge.cli import load_motion_model
 from dpa_edge.model import DanceDecoder
+from dpa_guidance.sampling import chunk_cuts
 
 
 def call_inputs(model: torch.nn.Module, items: int) -> tuple[torch.Tensor, ...]:
@@ -60,8 +61,7 @@ def time_chunks(model: torch.nn.Module, items: int, chunks: list[int], repeats: 
         model(x, t, cond, keep_mask=keep)
         for r in range(repeats):
             for c in chunks if r % 2 else chunks[::-1]:  # interleaved, alternating the order
-                parts = -(-items // c)
-                cuts = [i * items // parts for i in range(parts + 1)]
+                cuts = chunk_cuts(items, c)
                 start = time.perf_counter()
                 for a, b in zip(cuts, cuts[1:]):
                     model(x[a:b], t[a:b], cond[a:b], keep_mask=keep[a:b])

@@ -462,8 +462,7 @@ class LongRangeSampler:
         NaN and inf are the caller's to check (`_FiniteCheck`).
         """
         n = x.shape[0]
-        parts = -(-n // self.max_batch_size) if self.max_batch_size else 1
-        cuts = [i * n // parts for i in range(parts + 1)]  # sizes within one of each other: 26 by 7 -> 6 7 6 7
+        cuts = chunk_cuts(n, self.max_batch_size)
         ts = t.expand(n)
         outs = [self._call_chunk(x[a:b], ts[a:b], cond[a:b], suspect_batch_axis) for a, b in zip(cuts, cuts[1:])]
         out = torch.cat(outs) if len(outs) > 1 else outs[0]
@@ -484,6 +483,12 @@ class LongRangeSampler:
                            f"cond {tuple(cond.shape)} (N, *S){hint}.")
             raise
         return _as_prediction(out)
+
+
+def chunk_cuts(n: int, max_size: int | None) -> list[int]:
+    """Boundaries of the fewest chunks of at most ``max_size`` of n items, sizes within one (26 by 7: 6 7 6 7)."""
+    parts = -(-n // max_size) if max_size else 1
+    return [i * n // parts for i in range(parts + 1)]
 
 
 class _ModelBatch:
