@@ -93,7 +93,7 @@ def make_scheduler() -> DDIMScheduler:
 
 @torch.no_grad()
 def two_pass_sample(model_fn, scheduler, cond: torch.Tensor, null: torch.Tensor, num_segments: int, batch: int,
-                    steps: int, guidance_scale: float = 2.0, seed: int = 0) -> torch.Tensor:
+                    steps: int, guidance_scale: float = 2.0, seed: int = 0, channels: int = CHANNELS) -> torch.Tensor:
     """EDGE-style long sampling in plain torch: one condition, two passes per segment, hard copy stitching.
 
     Every step is one model call on the conditional and the unconditional input of all B K segments, CFG with
@@ -101,13 +101,13 @@ def two_pass_sample(model_fn, scheduler, cond: torch.Tensor, null: torch.Tensor,
     previous segment's tail; the initial noise is stitched the same way.
     """
     L, o = LENGTH, OVERLAP
-    x = torch.randn((batch, num_segments, L, CHANNELS), generator=torch.Generator().manual_seed(seed))
+    x = torch.randn((batch, num_segments, L, channels), generator=torch.Generator().manual_seed(seed))
     x[:, 1:, :o] = x[:, :-1, L - o :]
     n = batch * num_segments
     conds = torch.cat([cond.expand(n), null.expand(n)])
     scheduler.set_timesteps(steps)
     for t in scheduler.timesteps:
-        flat = x.reshape(n, L, CHANNELS)
+        flat = x.reshape(n, L, channels)
         conditional, unconditional = model_fn(torch.cat([flat, flat]), t.expand(2 * n), conds).chunk(2)
         prediction = (unconditional + guidance_scale * (conditional - unconditional)).reshape(x.shape)
         prediction[:, 1:, :o] = prediction[:, :-1, L - o :]
@@ -116,8 +116,8 @@ def two_pass_sample(model_fn, scheduler, cond: torch.Tensor, null: torch.Tensor,
     return x
 
 
-def make_runners(model_fn: TimedModel) -> dict:
-    """Every method as a callable ``run(steps, seed)``: the two-pass reference, then each guidance."""
+def make_runners(model_fn: TimedModel, channels: int = CHANNELS) -> dict:
+    """Every method as a callable ``run(steps, seed)`` on frames of ``channels``: two-pass, then each guidance."""
     sampler = LongRangeSampler(model_fn, make_scheduler(), segment_length=LENGTH, overlap=OVERLAP,
                                root_channels=(4, 5, 6))
     reference_scheduler = make_scheduler()
@@ -134,11 +134,12 @@ def make_runners(model_fn: TimedModel) -> dict:
     def guided(guidance):
         return lambda steps, seed: sampler.sample(
             torch.tensor(0), torch.tensor(1), torch.tensor(-1), num_segments=SEGMENTS, batch_size=BATCH,
-            feature_dim=CHANNELS, guidance=guidance, num_inference_steps=steps,
+            feature_dim=channels, guidance=guidance, num_inference_steps=steps,
             generator=torch.Generator().manual_seed(seed), progress=False)
 
     runners = {TWO_PASS: lambda steps, seed: two_pass_sample(model_fn, reference_scheduler, torch.tensor(1),
-                                                             torch.tensor(-1), SEGMENTS, BATCH, steps, seed=seed)}
+                                                             torch.tensor(-1), SEGMENTS, BATCH, steps, seed=seed,
+                                                             channels=channels)}
     runners.update({name: guided(guidance) for name, guidance in guidances.items()})
     return runners
 

@@ -35,10 +35,16 @@ def linear_schedule(u: torch.Tensor) -> torch.Tensor:
 
 
 def sigmoid_schedule(u: torch.Tensor) -> torch.Tensor:
-    """Logistic ``z(u) = sigmoid(10 (u - 1/2))`` rescaled so that ``f(0) = 0`` and ``f(1) = 1``."""
-    z0 = 1 / (1 + math.exp(0.5 * SIGMOID_STEEPNESS))  # z(0); z(1) = 1 - z(0)
-    z1 = 1 - z0
-    return (torch.sigmoid(SIGMOID_STEEPNESS * (u - 0.5)) - z0) / (z1 - z0)
+    """Logistic ``z(u) = sigmoid(10 (u - 1/2))`` rescaled so that ``f(0) = 0`` and ``f(1) = 1`` exactly.
+
+    ``z(0)`` and ``z(1)`` are computed as ``z(u)`` is, in u's dtype, so the ends round to exactly 0 and 1 (a last
+    weight of ``1 + 1e-16`` would cost the last segment a source prediction it does not use).
+    """
+    def z(v: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(SIGMOID_STEEPNESS * (v - 0.5))
+
+    z0, z1 = z(torch.tensor([0.0, 1.0], dtype=u.dtype, device=u.device))
+    return (z(u) - z0) / (z1 - z0)
 
 
 def sine_schedule(u: torch.Tensor) -> torch.Tensor:

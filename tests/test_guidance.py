@@ -54,6 +54,18 @@ def test_schedules_go_from_source_to_target_monotonically(fn):
     assert (w.diff() >= 0).all() and (w >= 0).all() and (w <= 1 + 1e-12).all()
 
 
+@pytest.mark.parametrize("name", ["linear", "sigmoid", "sine", "cosine"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_named_schedules_end_exactly_at_0_and_1_so_the_pinned_ends_need_one_prediction(name, dtype):
+    guidance = ScheduleGuidance(name)
+    for K in (2, 6, 7, 24):
+        w = guidance.weights(K, dtype=dtype)
+        assert w[0].item() == 0.0 and w[-1].item() == 1.0, (name, K, w[[0, -1]].tolist())
+        need_source, need_target = guidance.required_predictions(K)
+        assert not need_target[0] and not need_source[-1]
+        assert int(need_source.sum() + need_target.sum()) == 2 * K - 2  # 3K - 2 passes with the unconditional
+
+
 def test_named_schedules_and_guidance_scales():
     assert get_schedule("sine") is sine_schedule
     with pytest.raises(ValueError, match="linear"):
