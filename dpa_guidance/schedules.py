@@ -37,8 +37,8 @@ def linear_schedule(u: torch.Tensor) -> torch.Tensor:
 def sigmoid_schedule(u: torch.Tensor) -> torch.Tensor:
     """Logistic ``z(u) = sigmoid(10 (u - 1/2))`` rescaled so that ``f(0) = 0`` and ``f(1) = 1`` exactly.
 
-    ``z(0)`` and ``z(1)`` are computed as ``z(u)`` is, in u's dtype, so the ends round to exactly 0 and 1 (a last
-    weight of ``1 + 1e-16`` would cost the last segment a source prediction it does not use).
+    ``z(0)`` and ``z(1)`` are computed as ``z(u)`` is, in u's dtype, so the ends are exactly 0 and 1 (a last weight a
+    rounding above 1 would cost the last segment a source prediction it does not use).
     """
     def z(v: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(SIGMOID_STEEPNESS * (v - 0.5))

@@ -13,7 +13,7 @@ from dpa_guidance import (
     sine_schedule,
     step_schedule,
 )
-from dpa_guidance.schedules import get_schedule, guidance_scale_at
+from dpa_guidance.schedules import SCHEDULES, get_schedule, guidance_scale_at
 
 
 def test_config_round_trip(tmp_path):
@@ -54,7 +54,7 @@ def test_schedules_go_from_source_to_target_monotonically(fn):
     assert (w.diff() >= 0).all() and (w >= 0).all() and (w <= 1 + 1e-12).all()
 
 
-@pytest.mark.parametrize("name", ["linear", "sigmoid", "sine", "cosine"])
+@pytest.mark.parametrize("name", sorted(SCHEDULES))
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_named_schedules_end_exactly_at_0_and_1_so_the_pinned_ends_need_one_prediction(name, dtype):
     guidance = ScheduleGuidance(name)
@@ -63,7 +63,8 @@ def test_named_schedules_end_exactly_at_0_and_1_so_the_pinned_ends_need_one_pred
         assert w[0].item() == 0.0 and w[-1].item() == 1.0, (name, K, w[[0, -1]].tolist())
         need_source, need_target = guidance.required_predictions(K)
         assert not need_target[0] and not need_source[-1]
-        assert int(need_source.sum() + need_target.sum()) == 2 * K - 2  # 3K - 2 passes with the unconditional
+        one_call = ((w == 0) | (w == 1)).to(torch.int64)  # a weight of 0 or 1 needs one prediction, others two
+        assert int(need_source.sum() + need_target.sum()) == int((2 - one_call).sum())
 
 
 def test_named_schedules_and_guidance_scales():
