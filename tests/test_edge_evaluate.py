@@ -12,6 +12,7 @@ from edge_helpers import tiny_compare_inputs
 from dpa_edge import evaluate
 from dpa_edge.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
 from dpa_edge.data.windows import WindowSet
+from dpa_edge.eval_generation import make_sampler
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import MinMaxNormalizer, motion_to_features
 from dpa_edge.rotations import axis_angle_to_matrix
@@ -534,3 +535,11 @@ def test_two_processes_share_the_tasks_in_turns(tmp_path):
     assert sorted(line["rank"] for line in lines) == [0, 1]
     for line in lines:  # task i ran on process i mod 2, and every process has every result
         assert line["done"] == {"a": 0, "b": 1, "c": 0}
+
+
+def test_the_samplers_model_call_size_is_the_devices_default_only_when_unset():
+    model = DanceDecoder(nfeats=139, seq_len=20, latent_dim=16, ff_size=32, num_layers=1, num_heads=2).eval()
+    assert make_sampler(model, None, evaluate.CompareConfig()).max_batch_size == 128
+    assert make_sampler(model, None, evaluate.CompareConfig(max_batch_size=40)).max_batch_size == 40
+    with pytest.raises(ValueError, match="max_batch_size"):
+        make_sampler(model, None, evaluate.CompareConfig(max_batch_size=0))

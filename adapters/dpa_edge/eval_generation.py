@@ -145,9 +145,10 @@ def make_sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, confi
     """
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
+    max_batch_size = default_max_batch_size(model) if config.max_batch_size is None else config.max_batch_size
     return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
                             overlap=length // 2, root_channels=root_channels,
-                            max_batch_size=config.max_batch_size or default_max_batch_size(model),
+                            max_batch_size=max_batch_size,
                             use_clipped_model_output=True,
                             denoised_fn=rotation_projection(normalizer)
                             if normalizer is not None and config.rotation_projection else None)
