@@ -6,7 +6,7 @@ This times that call (fastest and median of ``--repeats``, after a warm-up) at `
 outputs are finite; ``--bf16`` also times the call under CPU bfloat16 autocast and prints its largest error relative
 to the float32 output's largest value. ``--chunks`` times each call split as the sampler splits it under
 ``max_batch_size`` (the fewest chunks of at most that many items, of equal sizes), interleaved: the choice of
-`dpa_edge.sampling.CPU_MODEL_CALL_SEGMENTS`; ``--edge-sizes`` times a class model of EDGE's sizes instead (width
+`sampler.CPU_MODEL_CALL_SEGMENTS`; ``--edge-sizes`` times a class model of EDGE's sizes instead (width
 512, 150 frames, 8 layers, 139 features, 7 classes; random weights, seed 0). Run it against another checkout of the
 repository by putting that checkout first on the path:
 
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from dpa_edge.cli import load_motion_model
-from dpa_edge.model import DanceDecoder
+from dpa_edge.model.network import DanceDecoder
 from dpa_guidance.sampling import chunk_cuts
 
 

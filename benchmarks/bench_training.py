@@ -1,4 +1,4 @@
-"""Training throughput (optimizer steps/s and windows/s) of `dpa_edge.train` on this machine.
+"""Training throughput (optimizer steps/s and windows/s) of `dpa_edge.training.train` on this machine.
 
 Runs the real training step (forward, EDGE loss with FK, backward, clipping, Adan, EMA) of each candidate
 size on synthetic normalised windows (throughput does not depend on the values), `--seconds` each after
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import torch
 
-from dpa_edge.representation import MinMaxNormalizer
-from dpa_edge.train import PRESETS, TrainConfig, TrainData, _build_run, _one_step
+from dpa_edge.model.representation import MinMaxNormalizer
+from dpa_edge.training.train import PRESETS, TrainConfig, TrainData, _build_run, _one_step
 
 NFEATS, NUM_CLASSES, NUM_WINDOWS = 139, 7, 2048
 

@@ -1,12 +1,12 @@
 """Quality of a trained class-conditioned model (the shipped default unless `--model`), for its model card.
 
 Held-out data: the embedded set's test windows (N_c of class c). Generated: single-class windows (no
-transition) by `dpa_edge.sampling.sample_classes`: EDGE's DDIM, 50 steps, eta 1, CFG scale 2.
+transition) by `dpa_edge.generation.sampler.sample_classes`: EDGE's DDIM, 50 steps, eta 1, CFG scale 2.
 
-(a) Recognition. A `dpa_edge.classifier` trained on the training windows (seeded) classifies the held-out
+(a) Recognition. A `dpa_edge.evaluation.classifier` trained on the training windows (seeded) classifies the held-out
     windows and the "matched" samples (N_c samples of each class c); accuracy, balanced accuracy and
     per-class recall of both.
-(b) Pooled FID_k / FID_m (AIST++ features of FK joint positions, `dpa_edge.metrics`) against all held-out
+(b) Pooled FID_k / FID_m (AIST++ features of FK joint positions, `dpa_edge.evaluation.metrics`) against all held-out
     windows, of
     - matched: the N_c samples drawn for class c, for every c (the held-out class mix);
     - shuffled-class control: for each held-out window of class c, a sample drawn for class c + 1 (mod C),
@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dpa_edge.classifier import accuracy, train_classifier
 from dpa_edge.data import WindowSet, embedded_windows
-from dpa_edge.metrics import extract_features, fid, to_feature_frame
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
-from dpa_edge.representation import FPS, features_to_positions
-from dpa_edge.sampling import sample_classes
-from dpa_edge.skeleton import forward_kinematics
+from dpa_edge.evaluation.classifier import accuracy, train_classifier
+from dpa_edge.evaluation.metrics import extract_features, fid, to_feature_frame
+from dpa_edge.generation.sampler import sample_classes
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
+from dpa_edge.model.representation import FPS, features_to_positions
+from dpa_edge.model.skeleton import forward_kinematics
 
 
 def generate(model: PretrainedModel, counts: list[int], args: argparse.Namespace) -> dict[int, torch.Tensor]:

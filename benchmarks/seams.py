@@ -9,7 +9,7 @@ The Ground Truth row (PJ, AUJ, the seam percentile) is the evaluation's: real 30
 drawn half from the source class and half from each target (the class mix of the transitions), which also give the
 reference distribution of frame-to-frame velocity jumps and the jerk level ``c``.
 
-Measures (`dpa_edge.protocol`): ``ratio``, the root-relative joint acceleration within 2 frames of each seam over
+Measures (`protocol`): ``ratio``, the root-relative joint acceleration within 2 frames of each seam over
 the rest of the sequence (per sequence; median and worst over pairs and seeds); ``pct``, the median percentile of
 the seam velocity jumps in the data's frame-to-frame jumps; ``PJ`` / ``AUJ``, FlowMDM's peak jerk and area under
 the jerk in 30-frame windows centred on the seams (m / frame^3), AUJ against the real clips' level ``c``.
@@ -33,12 +33,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dpa_edge.assembly import assemble_motion
-from dpa_edge.classifier import window_positions
 from dpa_edge.cli import DEFAULT_SEGMENTS, class_id, load_motion_model
 from dpa_edge.data import embedded_windows
-from dpa_edge.methods import METHODS, make_guidance
-from dpa_edge.protocol import (
+from dpa_edge.evaluation.classifier import window_positions
+from dpa_edge.evaluation.protocol import (
     area_under_jerk,
     jerk_curve,
     jerk_level,
@@ -48,8 +46,10 @@ from dpa_edge.protocol import (
     seam_metrics,
     velocity_jumps,
 )
-from dpa_edge.representation import FPS
-from dpa_edge.sampling import edge_sampling_preset, null_condition
+from dpa_edge.generation.methods import METHODS, make_guidance
+from dpa_edge.generation.sampler import edge_sampling_preset, null_condition
+from dpa_edge.model.assembly import assemble_motion
+from dpa_edge.model.representation import FPS
 
 STITCHINGS = {"copy": ("copy", "cosine", True), "average": ("average", "cosine", True),
               "crossfade-linear": ("crossfade", "linear", True), "crossfade": ("crossfade", "cosine", True),

@@ -12,7 +12,7 @@ mean of FID_k and FID_m relative to the best heuristic on each (Linear, Sigmoid,
 writes ``benchmarks/results/sweep_mdpa{,_crossfade}.{json,md}`` (the other stitchings and guidance scales:
 ``benchmarks/diagnostics/results/sweep_mdpa_{average,g<scale>}.*``) (``torchrun
 --nproc_per_node P benchmarks/sweep_mdpa.py ...`` shards the generation over P CPU processes). The
-classifier is the shipped one (`dpa_edge.classifier.DEFAULT_CLASSIFIER_DIR`) unless ``--classifier DIR``.
+classifier is the shipped one (`dpa_edge.evaluation.classifier.DEFAULT_CLASSIFIER_DIR`) unless ``--classifier DIR``.
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from pathlib import Path
 
 import torch
 
-from dpa_edge import evaluate
 from dpa_edge.data import embedded_windows
-from dpa_edge.methods import DEFAULT_MDPA, SCHEDULE_METHODS
-from dpa_edge.pretrained import load_pretrained
-from dpa_edge.sampling import DEFAULT_STITCHING
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.generation.methods import DEFAULT_MDPA, SCHEDULE_METHODS
+from dpa_edge.generation.sampler import DEFAULT_STITCHING
+from dpa_edge.model.pretrained import load_pretrained
 from dpa_guidance.stitching import STITCHINGS
 
 SWEEP_SEED = 1_000_000

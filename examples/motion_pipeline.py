@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from dpa_edge import MotionTransitionPipeline
-from dpa_edge.export import write_motion
+from dpa_edge.io.export import write_motion
 
 
 def main(model=None, segments=4, steps=20, out="example_output", seed=0):

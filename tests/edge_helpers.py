@@ -3,10 +3,10 @@
 import torch
 
 from dpa_edge import cli
-from dpa_edge.classifier import MotionClassifier
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import MinMaxNormalizer, motion_to_features
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import MinMaxNormalizer, motion_to_features
 
 
 def run(capsys, *argv):
@@ -17,7 +17,7 @@ def run(capsys, *argv):
 
 
 def tiny_compare_inputs(windows: WindowSet) -> tuple[DanceDecoder, MinMaxNormalizer, MotionClassifier]:
-    """What `dpa_edge.evaluate.compare` runs on in the tiny runs: an untrained tiny DanceDecoder of the windows'
+    """What `compare.compare` runs on in the tiny runs: an untrained tiny DanceDecoder of the windows'
     length and classes (seeded), the normaliser fitted to `windows` and an untrained 4-frame classifier."""
     torch.manual_seed(0)
     model = DanceDecoder(nfeats=139, seq_len=windows.root_positions.shape[1], latent_dim=16, ff_size=32,

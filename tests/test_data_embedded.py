@@ -11,8 +11,8 @@ from dpa_edge.data import catalog
 from dpa_edge.data.embedded import EMBEDDED_PATH, embedded_clips, embedded_metadata, read_embedded_arrays
 from dpa_edge.data.retarget import ANGLE_JOINTS, joint_angles
 from dpa_edge.data.windows import embedded_window_counts
-from dpa_edge.representation import contact_labels
-from dpa_edge.skeleton import SMPL_22, forward_kinematics
+from dpa_edge.model.representation import contact_labels
+from dpa_edge.model.skeleton import SMPL_22, forward_kinematics
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from dpa_edge.data import loaders
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import y_up_to_z_up
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import y_up_to_z_up
 
 
 def _aist_arrays(frames=120, seed=0):

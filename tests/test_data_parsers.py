@@ -14,7 +14,7 @@ from dpa_edge.data.deepmimic import (
     read_humanoid_urdf,
 )
 from dpa_edge.data.retarget import source_fk
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.skeleton import Skeleton
 
 _BVH = """HIERARCHY
 ROOT Hips

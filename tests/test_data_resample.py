@@ -5,8 +5,8 @@ import torch
 
 from dpa_edge.data.motion import SourceMotion
 from dpa_edge.data.resample import frame_times_from_rate, resample, resample_motion
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import Skeleton
 
 
 def _z_rotations(angles):

@@ -8,8 +8,8 @@ from dpa_edge.data.deepmimic import read_deepmimic_motion, read_humanoid_urdf
 from dpa_edge.data.motion import SourceMotion
 from dpa_edge.data.resample import resample_motion
 from dpa_edge.data.retarget import ANGLE_JOINTS, RetargetMap, angle_errors, joint_angles, retarget, source_fk
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import SMPL_22, Skeleton, forward_kinematics
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import SMPL_22, Skeleton, forward_kinematics
 
 # A DeepMimic-like source: faces +x, right side at +z, arms hanging down, longer legs than SMPL's.
 _NAMES = (

@@ -7,8 +7,8 @@ import torch
 from dpa_edge.data import windows as w
 from dpa_edge.data.embedded import embedded_clips
 from dpa_edge.data.motion import MotionClip
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import SMPL_22, Skeleton, forward_kinematics
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import SMPL_22, Skeleton, forward_kinematics
 
 
 def _clip(frames=40, name="c", label="everyday", seed=0, turn=0.0, wrap=False):

@@ -1,4 +1,4 @@
-"""`dpa-motion calibrate` and the calibrated schedule of ``dpa-motion transition`` (`dpa_edge.calibration`)."""
+"""`dpa-motion calibrate` and the calibrated schedule of ``dpa-motion transition`` (`evaluation.calibration`)."""
 
 import hashlib
 import json
@@ -9,9 +9,9 @@ import pytest
 import torch
 from edge_helpers import run
 
-from dpa_edge import methods
-from dpa_edge.calibration import CALIBRATION_FILE, DEFAULT_GRID, DEFAULT_SAMPLES, load_calibration, pair_seed
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, load_pretrained
+from dpa_edge.evaluation.calibration import CALIBRATION_FILE, DEFAULT_GRID, DEFAULT_SAMPLES, load_calibration, pair_seed
+from dpa_edge.generation import methods
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, load_pretrained
 from dpa_guidance import Calibration
 from dpa_guidance.pace import MIN_RESPONSE_SPAN, inverse_response, progress_profile
 

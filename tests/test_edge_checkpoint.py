@@ -6,14 +6,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from dpa_edge.checkpoint import (
+from dpa_edge.model.checkpoint import (
     infer_edge_config,
     load_edge_checkpoint,
     load_model_with_normalizer,
     save_model_with_normalizer,
 )
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import MinMaxNormalizer
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import MinMaxNormalizer
 
 TINY = dict(nfeats=13, seq_len=20, latent_dim=32, ff_size=48, num_layers=3, num_heads=4, dropout=0.0)
 KEY_LIST = Path(__file__).parent / "data" / "edge_state_dict_keys.txt"

@@ -1,11 +1,12 @@
-"""Tests for dpa_edge.classifier: canonical frame, a separable toy problem, save/load, sliding windows."""
+"""Tests for dpa_edge.evaluation.classifier: canonical frame, a separable toy problem, save/load, sliding windows."""
 
 import math
 
 import pytest
 import torch
 
-from dpa_edge.classifier import (
+from dpa_edge.data.windows import WindowSet
+from dpa_edge.evaluation.classifier import (
     MotionClassifier,
     accuracy,
     canonical_positions,
@@ -15,9 +16,8 @@ from dpa_edge.classifier import (
     train_classifier,
     window_positions,
 )
-from dpa_edge.data.windows import WindowSet
-from dpa_edge.representation import motion_to_features
-from dpa_edge.rotations import axis_angle_to_matrix
+from dpa_edge.model.representation import motion_to_features
+from dpa_edge.model.rotations import axis_angle_to_matrix
 
 FRAMES, JOINTS = 12, 22
 

@@ -12,7 +12,7 @@ from edge_helpers import run
 from test_edge_export import CLASSES
 
 from dpa_edge import cli
-from dpa_edge.export import SUPPORTED_EXTENSIONS
+from dpa_edge.io.export import SUPPORTED_EXTENSIONS
 
 
 def transition_args(model_dir, out, **overrides):

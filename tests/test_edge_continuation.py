@@ -9,12 +9,12 @@ import torch
 from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import MinMaxNormalizer, cli
-from dpa_edge.assembly import AssembledMotion
-from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
-from dpa_edge.export import bvh_text, smpl_pickle_arrays
-from dpa_edge.representation import feature_dim
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import SMPL_22, Skeleton, forward_kinematics, z_up_to_y_up
+from dpa_edge.generation.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
+from dpa_edge.io.export import bvh_text, smpl_pickle_arrays
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.representation import feature_dim
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import SMPL_22, Skeleton, forward_kinematics, z_up_to_y_up
 
 L = 12  # the tiny model's segment length: the clip's last 12 frames are known
 

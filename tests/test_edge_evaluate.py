@@ -1,4 +1,4 @@
-"""Tests for dpa_edge.evaluate: protocol geometry, GT draws, transition and seam metrics, compare end to end."""
+"""Tests for the evaluation: protocol geometry, GT draws, transition and seam metrics, compare end to end."""
 
 import json
 import math
@@ -9,13 +9,13 @@ import pytest
 import torch
 from edge_helpers import tiny_compare_inputs
 
-from dpa_edge import evaluate
-from dpa_edge.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.eval_generation import make_sampler
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import MinMaxNormalizer, motion_to_features
-from dpa_edge.rotations import axis_angle_to_matrix
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
+from dpa_edge.evaluation.generate import make_sampler
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import MinMaxNormalizer, motion_to_features
+from dpa_edge.model.rotations import axis_angle_to_matrix
 from dpa_guidance import assemble_segments, slice_windows
 
 L, CLASSES = 8, ("everyday", "dance", "jump")
@@ -172,7 +172,7 @@ def test_compare_end_to_end_writes_every_method(tiny_run, tmp_path):
     config = results["config"]
     assert config["num_sequences"] == 2 and config["windows_per_sequence"] == 3
     assert config["pairs"] == ["everyday->dance", "everyday->jump"]
-    assert config["max_batch_size"] == 128  # the CPU's default, as resolved (dpa_edge.sampling)
+    assert config["max_batch_size"] == 128  # the CPU's default, as resolved (dpa_edge.generation.sampler)
     path = evaluate.write_json(results, tmp_path / "out.json")
     loaded = json.loads(path.read_text())
     assert set(loaded) == {"ground_truth", "methods", "config"}
@@ -438,7 +438,7 @@ def test_the_command_line_defaults_to_the_shipped_classifiers():
 
 
 def test_a_models_own_classifier_is_cached_with_its_accuracy_and_reused_for_the_same_data(tmp_path):
-    from dpa_edge.classifier import CLASSIFIER_RECORD, cache_folders, cached_classifier
+    from dpa_edge.evaluation.classifier import CLASSIFIER_RECORD, cache_folders, cached_classifier
 
     train, test = toy_windows(), toy_windows(per_class=4)
     folder, fine_folder = cache_folders(tmp_path / "model", 4)
@@ -505,7 +505,7 @@ def test_classifier_folders_fall_back_to_the_models_cache():
 
 
 def test_tasks_in_turns_run_once_each_and_every_result_comes_back_in_order():
-    from dpa_edge.eval_generation import in_turns
+    from dpa_edge.evaluation.generate import in_turns
 
     calls = []
     done = in_turns({name: (lambda name=name: calls.append(name) or name.upper()) for name in ("b", "a", "c")})
@@ -522,7 +522,7 @@ def test_two_processes_share_the_tasks_in_turns(tmp_path):
     script = tmp_path / "turns.py"
     script.write_text(
         "import json, sys\n"
-        "from dpa_edge.eval_generation import in_turns, process_state\n"
+        "from dpa_edge.evaluation.generate import in_turns, process_state\n"
         "rank = process_state().process_index\n"
         "done = in_turns({name: (lambda: rank) for name in 'abc'})\n"
         "out = {'rank': rank, 'done': {k: v[0] for k, v in done.items()}}\n"

@@ -10,9 +10,8 @@ import pytest
 import torch
 
 from dpa_edge import DanceDecoder, MinMaxNormalizer, save_model_with_normalizer
-from dpa_edge.assembly import assemble_motion, crossfade_rotations
 from dpa_edge.cli import generate_transition, load_motion_model, write_transition
-from dpa_edge.export import (
+from dpa_edge.io.export import (
     atomic_output,
     check_extension,
     matrix_to_euler,
@@ -20,16 +19,17 @@ from dpa_edge.export import (
     pad_to_smpl_24,
     z_up_to_y_up_matrix,
 )
-from dpa_edge.representation import feature_dim
-from dpa_edge.rotations import axis_angle_to_matrix, rotation_6d_to_matrix
-from dpa_edge.skeleton import SMPL_22, SMPL_24, forward_kinematics
-from dpa_edge.train import TrainConfig
+from dpa_edge.model.assembly import assemble_motion, crossfade_rotations
+from dpa_edge.model.representation import feature_dim
+from dpa_edge.model.rotations import axis_angle_to_matrix, rotation_6d_to_matrix
+from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics
+from dpa_edge.training.train import TrainConfig
 
 CLASSES = ["everyday", "dance", "martial"]
 
 
 def make_tiny_model_dir(directory: Path, seq_len: int = 12) -> Path:
-    """A tiny class-conditioned DanceDecoder (22 joints) in the `dpa_edge.pretrained` directory layout."""
+    """A tiny class-conditioned DanceDecoder (22 joints) in the `dpa_edge.model.pretrained` directory layout."""
     torch.manual_seed(0)
     nfeats = feature_dim(22)
     model = DanceDecoder(nfeats=nfeats, seq_len=seq_len, latent_dim=16, ff_size=32, num_layers=1, num_heads=2,
@@ -263,7 +263,7 @@ def test_frame_segments_follow_the_stitching(transition):
 
 
 def test_side_by_side_frames_have_video_friendly_sizes_and_move(transition):
-    from dpa_edge.render import Panel, render_frames
+    from dpa_edge.io.render import Panel, render_frames
 
     joints = transition.motion.joints.numpy()
     panels = [Panel("A", joints, transition.frame_weights()), Panel("B", joints[::-1].copy())]

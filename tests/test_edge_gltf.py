@@ -25,10 +25,10 @@ import torch
 from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import cli
-from dpa_edge.assembly import AssembledMotion
-from dpa_edge.export import SUPPORTED_EXTENSIONS, check_extension, write_glb, write_motion, z_up_to_y_up_matrix
-from dpa_edge.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
-from dpa_edge.skeleton import SMPL_22, SMPL_24, forward_kinematics
+from dpa_edge.io.export import SUPPORTED_EXTENSIONS, check_extension, write_glb, write_motion, z_up_to_y_up_matrix
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
+from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics
 
 FK_TOLERANCE = 1e-4  # metres
 BLENDER_TOLERANCE = 0.01  # metres

@@ -3,8 +3,8 @@ import dataclasses
 import pytest
 import torch
 
-from dpa_edge.losses import EDGE_LOSS_CONFIG, EdgeLossConfig, edge_loss
-from dpa_edge.representation import features_to_positions
+from dpa_edge.model.representation import features_to_positions
+from dpa_edge.training.losses import EDGE_LOSS_CONFIG, EdgeLossConfig, edge_loss
 
 
 def _features(batch=2, frames=6, joints=22, seed=0):

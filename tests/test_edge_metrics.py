@@ -1,11 +1,11 @@
-"""Tests for dpa_edge.metrics: features on analytic motions, naive cross-checks, FID, diversity, dynamics."""
+"""Tests for dpa_edge.evaluation.metrics: features on analytic motions, naive cross-checks, FID, diversity, dynamics."""
 
 import numpy as np
 import pytest
 import torch
 
-from dpa_edge import metrics
-from dpa_edge.skeleton import SMPL_JOINT_NAMES, SMPL_OFFSETS, SMPL_PARENTS
+from dpa_edge.evaluation import metrics
+from dpa_edge.model.skeleton import SMPL_JOINT_NAMES, SMPL_OFFSETS, SMPL_PARENTS
 
 J = {name: index for index, name in enumerate(SMPL_JOINT_NAMES)}
 HL = metrics.HUMERUS_LENGTH

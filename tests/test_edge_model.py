@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dpa_edge.model import DanceDecoder, RotaryEmbedding
+from dpa_edge.model.network import DanceDecoder, RotaryEmbedding
 
 KEY_LIST = Path(__file__).parent / "data" / "edge_state_dict_keys.txt"
 TINY = dict(nfeats=13, seq_len=30, latent_dim=32, ff_size=64, num_layers=2, num_heads=4, dropout=0.0)
@@ -296,7 +296,7 @@ def test_class_model_matches_the_plain_reference_with_the_token_on_every_frame()
 
 
 def test_preconditioning_starts_from_the_identity_and_keeps_edge_keys(tmp_path):
-    from dpa_edge.model import cosine_alphas_cumprod
+    from dpa_edge.model.network import cosine_alphas_cumprod
     from dpa_guidance import edge_scheduler
 
     torch.testing.assert_close(cosine_alphas_cumprod(), edge_scheduler().alphas_cumprod, atol=1e-6, rtol=0)

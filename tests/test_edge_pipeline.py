@@ -14,10 +14,10 @@ from diffusers import DDIMScheduler, DiffusionPipeline
 from test_edge_export import CLASSES, make_tiny_model_dir
 
 from dpa_edge import DanceDecoder, MinMaxNormalizer, MotionTransitionOutput, MotionTransitionPipeline, cli
-from dpa_edge.export import write_motion
+from dpa_edge.io.export import write_motion
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR
+from dpa_edge.model.representation import feature_dim
 from dpa_edge.pipeline import OUTPUT_TYPES
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR
-from dpa_edge.representation import feature_dim
 from dpa_guidance import ScheduleGuidance
 from dpa_guidance.presets import edge_scheduler
 

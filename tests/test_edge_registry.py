@@ -4,8 +4,12 @@ import dataclasses
 
 import pytest
 
-from dpa_edge import cli, evaluate, methods, pipeline, report, viewer
+from dpa_edge import cli, pipeline
 from dpa_edge.checks import check_choice
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation import report
+from dpa_edge.generation import methods
+from dpa_edge.io import viewer
 from dpa_edge.options import MODEL_HELP, SEED_HELP
 
 

@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from dpa_edge import representation as rep
-from dpa_edge.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
-from dpa_edge.skeleton import SMPL_OFFSETS, forward_kinematics
+from dpa_edge.model import representation as rep
+from dpa_edge.model.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
+from dpa_edge.model.skeleton import SMPL_OFFSETS, forward_kinematics
 
 
 def _motion(frames, joints, seed=0):

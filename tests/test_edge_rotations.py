@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from dpa_edge import rotations as rot
+from dpa_edge.model import rotations as rot
 
 DTYPES = (torch.float32, torch.float64)
 

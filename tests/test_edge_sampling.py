@@ -2,21 +2,21 @@ import pytest
 import torch
 from diffusers import DDIMScheduler
 
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import (
-    ROOT_CHANNELS,
-    MinMaxNormalizer,
-    feature_dim,
-    rotation_projection,
-    sampler_root_channels,
-)
-from dpa_edge.sampling import (
+from dpa_edge.generation.sampler import (
     CPU_MODEL_CALL_SEGMENTS,
     NULL_CLASS,
     edge_sampling_preset,
     keep_mask_from_condition,
     make_model_fn,
     null_condition,
+)
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import (
+    ROOT_CHANNELS,
+    MinMaxNormalizer,
+    feature_dim,
+    rotation_projection,
+    sampler_root_channels,
 )
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler
 

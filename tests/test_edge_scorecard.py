@@ -1,4 +1,4 @@
-"""The scorecard at a chosen pace (`dpa_edge.pace_eval`, ``dpa-motion compare --paced``) and its pieces.
+"""The scorecard at a chosen pace (`dpa_edge.evaluation.scorecard`, ``dpa-motion compare --paced``) and its pieces.
 
 The tiny run: the tiny DanceDecoder of `test_edge_evaluate`, and a fine instrument trained on that model's own
 single-class sequences (sampled as the comparison samples), so that it reads the transition the mixing makes; the
@@ -16,13 +16,15 @@ from edge_helpers import tiny_compare_inputs
 from test_edge_evaluate import CLASSES, toy_windows
 from test_edge_export import make_tiny_model_dir
 
-from dpa_edge import evaluate, metrics
-from dpa_edge.calibration import CALIBRATION_FILE
-from dpa_edge.classifier import MotionClassifier, train_classifier
 from dpa_edge.data.windows import WindowSet, cut_windows
-from dpa_edge.eval_generation import make_sampler
-from dpa_edge.methods import make_guidance
-from dpa_edge.pace_eval import (
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation import metrics
+from dpa_edge.evaluation.calibration import CALIBRATION_FILE
+from dpa_edge.evaluation.classifier import MotionClassifier, train_classifier
+from dpa_edge.evaluation.generate import make_sampler
+from dpa_edge.evaluation.protocol import share_matched_draw
+from dpa_edge.evaluation.report import format_paced_table, plot_pace_frontier, write_json
+from dpa_edge.evaluation.scorecard import (
     CONTRACT_KEYS,
     DEFAULT_CENTRES,
     PACED_METHODS,
@@ -36,10 +38,9 @@ from dpa_edge.pace_eval import (
     pace_estimate,
     step_weights,
 )
-from dpa_edge.protocol import share_matched_draw
-from dpa_edge.report import format_paced_table, plot_pace_frontier, write_json
-from dpa_edge.representation import features_to_motion
-from dpa_edge.sampling import null_condition
+from dpa_edge.generation.methods import make_guidance
+from dpa_edge.generation.sampler import null_condition
+from dpa_edge.model.representation import features_to_motion
 from dpa_guidance import Calibration, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, CalibratedControlEnergyGuidance
 from dpa_guidance.schedules import knot_schedule

@@ -9,10 +9,11 @@ import pytest
 import torch
 from edge_helpers import tiny_compare_inputs
 
-from dpa_edge import evaluate, protocol, report
-from dpa_edge.classifier import window_positions
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.rotations import axis_angle_to_matrix
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation import protocol, report
+from dpa_edge.evaluation.classifier import window_positions
+from dpa_edge.model.rotations import axis_angle_to_matrix
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

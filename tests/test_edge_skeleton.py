@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
-from dpa_edge import skeleton as sk
-from dpa_edge.rotations import (
+from dpa_edge.model import skeleton as sk
+from dpa_edge.model.rotations import (
     axis_angle_to_matrix,
     matrix_to_quaternion,
     quaternion_multiply,

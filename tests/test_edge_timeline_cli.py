@@ -45,7 +45,7 @@ def test_a_timeline_of_classes_is_spaced_over_the_segments(capsys, model_dir, tm
 
 
 def test_the_timeline_syntax_and_its_messages_are_the_same_in_compare(capsys):
-    from dpa_edge import evaluate
+    from dpa_edge.evaluation import compare as evaluate
 
     assert evaluate.parse_timeline_arg("everyday, dance,martial") == (("everyday", "dance", "martial"), None)
     assert evaluate.parse_timeline_arg("everyday:0,dance:4") == (("everyday", "dance"), (0, 4))

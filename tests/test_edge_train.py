@@ -6,13 +6,13 @@ from dataclasses import replace
 import pytest
 import torch
 
-import dpa_edge.train as training
+import dpa_edge.training.train as training
 from dpa_edge.data import WindowSet
-from dpa_edge.model import DanceDecoder
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, MODEL_FILES, load_default, load_pretrained
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.sampling import sample_classes
-from dpa_edge.train import (
+from dpa_edge.generation.sampler import sample_classes
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, MODEL_FILES, load_default, load_pretrained
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.training.train import (
     PRESETS,
     TrainConfig,
     load_checkpoint,
@@ -218,7 +218,7 @@ def test_the_shipped_default_loads_and_samples_every_class():
 
 
 def test_class_balanced_batches_draw_every_class_alike_and_repeat_by_step():
-    from dpa_edge.train import TrainConfig, batch_indices
+    from dpa_edge.training.train import TrainConfig, batch_indices
 
     labels = torch.tensor([0] * 90 + [1] * 8 + [2] * 2)
     config = TrainConfig(batch_size=64, class_balance=True)

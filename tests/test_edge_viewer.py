@@ -1,4 +1,4 @@
-"""`dpa_edge.viewer` and `dpa-motion view`: a self-contained HTML page, its embedded data, errors, a real browser."""
+"""`dpa_edge.io.viewer` and `dpa-motion view`: a self-contained HTML page, its embedded data, errors, a real browser."""
 
 import base64
 import json
@@ -12,9 +12,9 @@ import torch
 from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import cli
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import SMPL_22, SMPL_24, forward_kinematics, y_up_to_z_up
-from dpa_edge.viewer import decode_joints, viewer_payload, write_viewer
+from dpa_edge.io.viewer import decode_joints, viewer_payload, write_viewer
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics, y_up_to_z_up
 
 SEGMENT_LENGTH, OVERLAP, FPS = 30, 15, 30
 DATA = re.compile(r'<script type="application/json" id="dpa-data">(.*?)</script>', re.S)
@@ -47,7 +47,7 @@ def save(path, motion):
 
 
 def embedded(page):
-    """The page's data, parsed independently of `dpa_edge.viewer`."""
+    """The page's data, parsed independently of `dpa_edge.io.viewer`."""
     match = DATA.search(page)
     assert match, "no embedded data"
     return json.loads(match.group(1))

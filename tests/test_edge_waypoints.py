@@ -17,10 +17,10 @@ recall is 0.34 on both, so a martial segment read as martial is a strong signal)
 import pytest
 import torch
 
-from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
-from dpa_edge.pretrained import load_default
-from dpa_edge.representation import features_to_positions, sampler_root_channels
-from dpa_edge.sampling import edge_sampling_preset, null_condition
+from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
+from dpa_edge.generation.sampler import edge_sampling_preset, null_condition
+from dpa_edge.model.pretrained import load_default
+from dpa_edge.model.representation import features_to_positions, sampler_root_channels
 from dpa_guidance import ControlEnergyGuidance
 
 CLASSIFIER_DIR = DEFAULT_CLASSIFIER_DIR

@@ -15,10 +15,10 @@ import pytest
 import torch
 
 from dpa_edge import cli
-from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR
 from dpa_edge.data import sources
 from dpa_edge.data.sources import DataSpec, load_model_windows, load_split_windows
-from dpa_edge.train import load_training_data
+from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR
+from dpa_edge.training.train import load_training_data
 
 TINY_PAPER = ["--config", "paper", "--num-layers", "1", "--latent-dim", "32", "--num-heads", "2", "--ff-size", "64",
               "--batch-size", "8", "--quiet", "--threads", "1"]  # fmt: skip
@@ -173,7 +173,7 @@ def test_compare_scores_the_model_on_its_own_held_out_split_and_caches_its_class
     again = json.loads(out.read_text())["config"]
     assert again["classifier_reused"] is True and again["classifier_held_out"] == record["held_out"]
     # what other commands (calibrate) share: the same cached instrument; the shipped model keeps the shipped one
-    from dpa_edge.evaluate import model_instrument
+    from dpa_edge.evaluation.compare import model_instrument
 
     instrument = model_instrument(cli.load_motion_model(model))
     assert (instrument.folder, instrument.reused, instrument.held_out) == (model / "classifier", True,
@@ -253,8 +253,8 @@ def test_compare_end_to_end_every_method_both_instruments_and_the_optional_rows(
 
 
 def test_the_shipped_model_keeps_the_shipped_classifiers_and_the_embedded_held_out_split():
-    from dpa_edge import evaluate
     from dpa_edge.data import embedded_windows
+    from dpa_edge.evaluation import compare as evaluate
 
     args = evaluate.build_parser().parse_args([])
     loaded = cli.load_motion_model(None)
@@ -354,7 +354,7 @@ def test_held_out_gaps_subsets_of_genres_and_the_humanml3d_index(tmp_path):
 def test_train_options_cover_every_setting_and_say_each_presets_value(own_data, tmp_path, capsys):
     from dataclasses import fields
 
-    from dpa_edge.train import TrainConfig, build_parser, config_from_args
+    from dpa_edge.training.train import TrainConfig, build_parser, config_from_args
 
     parser = build_parser()
     assert parser.format_usage().startswith("usage: dpa-motion train")
@@ -396,7 +396,7 @@ def test_a_non_finite_loss_stops_the_run_naming_the_step_and_the_clips(own_data,
 
 
 def test_bf16_mixed_precision_trains_on_the_cpu(own_data, tmp_path, capsys, monkeypatch):
-    import dpa_edge.train as training
+    import dpa_edge.training.train as training
 
     seen = []
 
@@ -440,7 +440,7 @@ def test_two_cpu_processes_share_one_run(own_data, tmp_path):
 
     aist, amass = own_data
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "-m", "dpa_edge.train",
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "-m", "dpa_edge.training.train",
                *TINY_PAPER, "--steps", "2", "--aist-dir", str(aist), "--amass-dir", str(amass), "--out", str(out)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})

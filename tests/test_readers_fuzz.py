@@ -1,6 +1,6 @@
 """Every file reader refuses a malformed file with `MotionFileError` naming it, and never raises anything else.
 
-Fuzzed: valid files written the way the project writes them (`dpa_edge.export`'s npz / pkl / bvh, an AIST++
+Fuzzed: valid files written the way the project writes them (`dpa_edge.io.export`'s npz / pkl / bvh, an AIST++
 pkl, an AMASS npz, HumanML3D's index.csv, an EDGE checkpoint, a model folder), then truncated, byte-flipped,
 line-shuffled, given absurd counts or rewritten with broken arrays. Each reader must either return a valid
 result or raise `MotionFileError` whose message holds the file's path. Explicit tests name each case; the CLI
@@ -29,17 +29,17 @@ from test_edge_checkpoint import TINY, _normalizer_init, _scaler_init, _write_ed
 from test_edge_export import make_tiny_model_dir
 
 from dpa_edge import cli
-from dpa_edge.assembly import AssembledMotion
-from dpa_edge.checkpoint import load_edge_checkpoint
-from dpa_edge.continuation import read_clip
 from dpa_edge.data import loaders
 from dpa_edge.data.bvh import read_bvh
-from dpa_edge.export import bvh_text, write_npz, write_pkl
-from dpa_edge.model import DanceDecoder
-from dpa_edge.pretrained import load_pretrained
-from dpa_edge.readers import MotionFileError
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import forward_kinematics
+from dpa_edge.generation.continuation import read_clip
+from dpa_edge.io.export import bvh_text, write_npz, write_pkl
+from dpa_edge.io.readers import MotionFileError
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.checkpoint import load_edge_checkpoint
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.pretrained import load_pretrained
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import forward_kinematics
 
 EXAMPLES = int(os.environ.get("DPA_FUZZ_EXAMPLES", "30"))  # raise it for a longer search
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None)

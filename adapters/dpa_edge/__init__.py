@@ -3,12 +3,12 @@
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 
-from .checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
-from .losses import EdgeLossConfig, edge_loss
-from .model import DanceDecoder
-from .representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
-from .sampling import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
-from .skeleton import SMPL_22, SMPL_24, forward_kinematics
+from dpa_edge.generation.sampler import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
+from dpa_edge.model.checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
+from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics
+from dpa_edge.training.losses import EdgeLossConfig, edge_loss
 
 _LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline"}
 """Names imported from their module on first use (the pipeline pulls in the CLI, training and export code)."""

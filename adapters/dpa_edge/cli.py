@@ -1,12 +1,15 @@
 """``dpa-motion``: class-to-class motion transitions from the command line (and the functions behind it).
 
-Subcommands: ``classes``, ``transition``, ``calibrate`` (the model's response for a pace, `dpa_edge.calibration`),
-``compare`` (evaluation, `dpa_edge.evaluate`), ``train`` (`dpa_edge.train`) and ``demo``. Sampling is EDGE's own
+Subcommands: ``classes``, ``transition``, ``calibrate`` (the model's response for a pace,
+`dpa_edge.evaluation.calibration`),
+``compare`` (evaluation, `dpa_edge.evaluation.compare`), ``train`` (`dpa_edge.training.train`) and ``demo``.
+Sampling is EDGE's own
 long-form sampler (`edge_sampling_preset`: DDIM, cosine schedule, eta 1, overlap L/2, eps re-derived from the
 clipped x0) with the model's segment length; only the mixing weights differ between methods. ``transition`` goes
-from ``--source`` to ``--target`` or along a ``--timeline`` of classes (`dpa_edge.timelines`: at segment indices,
+from ``--source`` to ``--target`` or along a ``--timeline`` of classes (`dpa_edge.generation.timelines`: at segment
+indices,
 ``everyday:0,dance:4,martial:8``, or evenly spaced, ``everyday,dance,martial``), and may ``--continue-from`` a
-motion clip (`dpa_edge.continuation`: the output starts with the clip's last frames) or ``--stream W`` a long
+motion clip (`dpa_edge.generation.continuation`: the output starts with the clip's last frames) or ``--stream W`` a long
 sequence window by window (`LongRangeSampler.stream`: one window's memory and time per segment). ``--method
 calibrated --profile P`` sets the pace (`dpa_guidance.pace`): the perceived progress follows the profile P
 (``linear``, ``ease-in-out`` or values ``0,...,1``) through the model folder's ``calibration.json``, which
@@ -31,10 +34,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from dpa_edge.assembly import AssembledMotion
-from dpa_edge.calibration import DEFAULT_GRID, DEFAULT_SAMPLES, calibrate_model, calibrated_pace, calibration_path
-from dpa_edge.continuation import CLIP_EXTENSIONS, Clip, read_clip
-from dpa_edge.export import (
+from dpa_edge.evaluation.calibration import (
+    DEFAULT_GRID,
+    DEFAULT_SAMPLES,
+    calibrate_model,
+    calibrated_pace,
+    calibration_path,
+)
+from dpa_edge.generation.continuation import CLIP_EXTENSIONS, Clip, read_clip
+from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
+from dpa_edge.generation.methods import check_method as _check_method_name
+from dpa_edge.generation.sampler import DEFAULT_STITCHING
+from dpa_edge.generation.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
+from dpa_edge.io.export import (
     GLTF_EXTENSIONS,
     MOTION_EXTENSIONS,
     SUPPORTED_EXTENSIONS,
@@ -43,19 +55,16 @@ from dpa_edge.export import (
     write_motion,
     write_video,
 )
-from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
-from dpa_edge.methods import check_method as _check_method_name
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
-from dpa_edge.sampling import DEFAULT_STITCHING
-from dpa_edge.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_guidance import SampleResult, StreamedSegment
 from dpa_guidance.pace import DEFAULT_PROFILE, PROFILES, Profile, parse_profile
 from dpa_guidance.stitching import STITCHINGS, overlap_add
 from dpa_guidance.timeline import check_timeline_indices
 
 if TYPE_CHECKING:  # matplotlib is imported only when something is rendered
-    from dpa_edge.render import Panel
+    from dpa_edge.io.render import Panel
     from dpa_guidance.pace import CalibratedSchedule
 
 __all__ = [
@@ -75,7 +84,7 @@ __all__ = [
     "timeline_arg",
 ]
 
-DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
+DELEGATED = {"compare": "dpa_edge.evaluation.compare", "train": "dpa_edge.training.train"}
 """Subcommands whose parser and main live in another module, imported only when used."""
 
 DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
@@ -90,7 +99,7 @@ class UsageError(ValueError):
 
 
 def load_motion_model(directory: str | Path | None = None) -> PretrainedModel:
-    """Load a model directory (`dpa_edge.pretrained` layout), or the shipped default with ``None``.
+    """Load a model directory (`dpa_edge.model.pretrained` layout), or the shipped default with ``None``.
 
     Raises:
         UsageError: naming the directory, when it is missing, incomplete, unreadable or not class-conditioned.
@@ -116,7 +125,7 @@ def class_id(motion_model: PretrainedModel, name: str) -> int:
 
 
 def check_method(method: str) -> str:
-    """`method` if it is one of `METHODS` (`dpa_edge.methods.check_method`), else a UsageError listing them."""
+    """`method` if it is one of `METHODS` (`dpa_edge.generation.methods.check_method`), else a UsageError."""
     try:
         return _check_method_name(method)
     except ValueError as error:
@@ -211,7 +220,7 @@ class Transition:
 
 
 def timeline_arg(text: str, num_segments: int | None = None) -> list[tuple[str, int]]:
-    """``--timeline`` as waypoints (`dpa_edge.timelines.parse_timeline`); a UsageError if it is malformed.
+    """``--timeline`` as waypoints (`dpa_edge.generation.timelines.parse_timeline`); a UsageError if it is malformed.
 
     ``CLASS,CLASS,...`` is spaced over `num_segments` (``--segments``; None: `DEFAULT_SEGMENTS`).
 
@@ -280,14 +289,14 @@ def generate_transition(
         num_inference_steps: DDIM steps >= 1.
         seed: seeds the initial and per-step noise (same seed, same noise for every method).
         guidance_scale: CFG weight (or ``"edge_ramp"``).
-        lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.methods.DEFAULT_MDPA`).
+        lam: weight of the overlap cost; ``None`` keeps the evaluation's (`dpa_edge.generation.methods.DEFAULT_MDPA`).
         progress: show a progress bar.
         timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
             0 = s_0 < s_1 < ... (`dpa_guidance.timeline`); the motion passes through every class in turn.
-        continue_from: a clip (or its file, `dpa_edge.continuation.read_clip`) to continue: its last frames
+        continue_from: a clip (or its file, `dpa_edge.generation.continuation.read_clip`) to continue: its last frames
             (up to one segment) are known frames, and the motion starts with them on the clip's root path; the
             final residual of the known frames fades into the next ``overlap`` frames (recorded as
-            ``continuation_blend_frames``; `dpa_edge.continuation.clip_known_frames`).
+            ``continuation_blend_frames``; `dpa_edge.generation.continuation.clip_known_frames`).
         stitching: how the segments' predictions join (`dpa_guidance.stitching`): ``"crossfade"`` (default, no
             jolt at the seams), ``"average"`` or ``"copy"`` (EDGE's: segment k's tail overwrites k+1's head).
         window_segments: stream the sequence (`LongRangeSampler.stream`) with windows of this many segments
@@ -298,7 +307,7 @@ def generate_transition(
             many segments, and in a streamed window without a pin, only a radius keeps the weights on the ramp.
         profile: the pace of ``method="calibrated"`` (`PACE_METHODS`): a progress profile of
             `dpa_guidance.pace.PROFILES` or values from 0 to 1 (None: ``"linear"``), read through the model folder's
-            calibration (`dpa_edge.calibration.calibrated_pace`); refused for the other methods.
+            calibration (`dpa_edge.evaluation.calibration.calibrated_pace`); refused for the other methods.
 
     Raises:
         UsageError: a profile without ``"calibrated"``, ``"calibrated"`` along a timeline of more than two classes,
@@ -328,7 +337,7 @@ def generate_transition(
 def _calibrated_pace(motion_model: PretrainedModel, source: str | None, target: str | None,
                      timeline: Sequence[tuple[str, int]] | None, profile: Profile | None,
                      guidance_scale: float | str) -> CalibratedSchedule:  # fmt: skip
-    """The calibrated schedule of the transition's pair (`dpa_edge.calibration.calibrated_pace`), as UsageErrors."""
+    """The calibrated schedule of the transition's pair (`calibrated_pace`), as UsageErrors."""
     resolve_segments(source, target, timeline, None)  # the pair or the timeline, not both or neither
     if timeline is not None:
         if len(timeline) != 2:
@@ -379,7 +388,7 @@ def _check_counts(num_segments: int, num_inference_steps: int) -> None:
 
 def _panel(transition: Transition) -> Panel:
     """The render panel of a transition."""
-    from dpa_edge.render import Panel
+    from dpa_edge.io.render import Panel
 
     return Panel(METHOD_TITLES.get(transition.method, transition.method), transition.motion.joints.numpy(),
                  transition.frame_weights(), transition.frame_segments(), transition.num_segments)  # fmt: skip
@@ -387,7 +396,7 @@ def _panel(transition: Transition) -> Panel:
 
 def write_video_of(path: str | Path, transitions: Sequence[Transition], progress: bool = True) -> Path:
     """Render the transitions side by side into a video; ``.mp4`` falls back to ``.gif`` (said on stderr)."""
-    from dpa_edge.render import render_frames
+    from dpa_edge.io.render import render_frames
 
     path = Path(path)
     if path.suffix.lower() == ".mp4" and not mp4_available():
@@ -453,8 +462,8 @@ def _cmd_transition(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    """Measure the model's response per class pair (`dpa_edge.calibration.calibrate_model`) and save it."""
-    from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR, load_classifier
+    """Measure the model's response per class pair (`dpa_edge.evaluation.calibration.calibrate_model`) and save it."""
+    from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, load_classifier
 
     out = calibration_path(DEFAULT_MODEL_DIR if args.model is None else args.model) if args.out is None \
         else Path(args.out)  # fmt: skip
@@ -472,7 +481,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if shipped is not None and set(classes or motion_model.classes) <= set(shipped.classes):
         classifier, folder = shipped, DEFAULT_CLASSIFIER_DIR
     elif args.classifier is None:  # compare's instrument for the model: trained on its own data, cached
-        from dpa_edge.eval_inputs import model_instrument
+        from dpa_edge.evaluation.inputs import model_instrument
 
         try:
             instrument = model_instrument(motion_model, args.aist_dir, args.amass_dir, args.humanml3d_index,
@@ -536,9 +545,9 @@ def _demo_classes(classes: Sequence[str]) -> tuple[str, str]:
 
 
 def _seam_jump(transition: Transition) -> float | None:
-    """Mean joint-velocity jump (m/s^2) at the segment seams, from `dpa_edge.evaluate` (None if unavailable)."""
+    """Mean joint-velocity jump (m/s^2) at the segment seams, (`dpa_edge.evaluation.protocol`; None if unavailable)."""
     try:
-        from dpa_edge.protocol import seam_frames, velocity_jumps
+        from dpa_edge.evaluation.protocol import seam_frames, velocity_jumps
     except ImportError:
         return None
     jumps = velocity_jumps(transition.motion.joints.numpy(), transition.motion.fps)
@@ -575,10 +584,10 @@ def run_demo(out: Path, quick: bool = False, model: str | Path | None = None, se
     Returns:
         What was written, by short name.
     """
-    from dpa_edge.protocol import acceleration_profile, seam_frames
-    from dpa_edge.render import plot_energy, plot_weights, save_frame_strip
-    from dpa_edge.report import plot_seam_profile
-    from dpa_edge.viewer import write_viewer
+    from dpa_edge.evaluation.protocol import acceleration_profile, seam_frames
+    from dpa_edge.evaluation.report import plot_seam_profile
+    from dpa_edge.io.render import plot_energy, plot_weights, save_frame_strip
+    from dpa_edge.io.viewer import write_viewer
 
     start = time.perf_counter()
     motion_model = load_motion_model(model)
@@ -652,8 +661,8 @@ def _finite_float(text: str) -> float:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    """Write the HTML page that plays the ``FILE.npz`` motions side by side (`dpa_edge.viewer`) to ``--out``."""
-    from dpa_edge.viewer import write_viewer
+    """Write the HTML page that plays the ``FILE.npz`` motions side by side (`dpa_edge.io.viewer`) to ``--out``."""
+    from dpa_edge.io.viewer import write_viewer
 
     if not args.files:
         raise UsageError("give at least one motion to view: dpa-motion view FILE.npz [FILE.npz ...] --out view.html")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dpa_edge.timelines import split_timeline
+from dpa_edge.generation.timelines import split_timeline
 
 __all__ = ["MODEL_HELP", "QUIET_HELP", "SEED_HELP", "add_data_options", "add_model_option", "add_quiet_option",
            "add_seed_option", "parse_timeline_arg"]
@@ -16,7 +16,7 @@ QUIET_HELP = "no progress bars or messages"
 
 
 def add_model_option(parser: argparse.ArgumentParser) -> None:
-    """``--model DIR``: a model folder (`dpa_edge.pretrained`), default the shipped model."""
+    """``--model DIR``: a model folder (`dpa_edge.model.pretrained`), default the shipped model."""
     parser.add_argument("--model", type=Path, help=MODEL_HELP)
 
 
@@ -44,7 +44,7 @@ def add_quiet_option(parser: argparse.ArgumentParser, help: str = QUIET_HELP) ->
 
 
 def parse_timeline_arg(text: str) -> tuple[tuple[str, ...], tuple[int, ...] | None]:
-    """A ``--timeline`` argument type (`dpa_edge.timelines.split_timeline`): names and segments (None for ``a,b,c``).
+    """A ``--timeline`` argument type (`split_timeline`): names and segments (None for ``a,b,c``).
 
     ``"a,b,c"`` -> names and None; ``"a:0,b:2,c:4"`` -> names and segments; an argparse error (exit code 2) if it
     is malformed.

@@ -1,15 +1,15 @@
 """`MotionTransitionPipeline`: class-to-class motion transitions as a diffusers ``DiffusionPipeline``.
 
 The pipeline is what ``dpa-motion transition`` runs (`dpa_edge.cli.generate_transition` calls it): EDGE's own
-long-form sampler (`dpa_edge.sampling.edge_sampling_preset`) drives the model, stepped by the pipeline's
-scheduler, and only the mixing weights differ between methods (`dpa_edge.methods.METHODS`). Its registered
+long-form sampler (`dpa_edge.generation.sampler.edge_sampling_preset`) drives the model, stepped by the pipeline's
+scheduler, and only the mixing weights differ between methods (`dpa_edge.generation.methods.METHODS`). Its registered
 components are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
 `dpa_guidance.presets.edge_scheduler`); the normaliser, the class names and the training record of the model
-folder (`dpa_edge.pretrained`) are attributes.
+folder (`dpa_edge.model.pretrained`) are attributes.
 
 ``save_pretrained(DIR)`` writes diffusers' layout: ``DIR/model_index.json``, ``DIR/scheduler/`` and ``DIR/model/``,
 the last a complete model folder of the project's layout (weights, ``config.json``, ``normalizer.safetensors``,
-``classes.json``, ``training.json``), so ``DIR/model`` also loads with `dpa_edge.pretrained.load_pretrained` and
+``classes.json``, ``training.json``), so ``DIR/model`` also loads with `dpa_edge.model.pretrained.load_pretrained` and
 ``dpa-motion --model``. `MotionTransitionPipeline.from_pretrained` reads such a folder, a model folder of the
 project's layout, or (with no argument) the shipped default model.
 
@@ -37,7 +37,6 @@ import torch
 from diffusers import DiffusionPipeline, SchedulerMixin
 from diffusers.utils import BaseOutput
 
-from dpa_edge.assembly import AssembledMotion, assemble_motion
 from dpa_edge.cli import (
     DEFAULT_STEPS,
     Transition,
@@ -50,14 +49,15 @@ from dpa_edge.cli import (
     load_motion_model,
     resolve_segments,
 )
-from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
-from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
-from dpa_edge.model import DanceDecoder
-from dpa_edge.pretrained import PretrainedModel
-from dpa_edge.readers import read_text, reading
-from dpa_edge.representation import MinMaxNormalizer, num_joints_from_features
-from dpa_edge.sampling import DEFAULT_STITCHING, edge_sampling_preset, null_condition
-from dpa_edge.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
+from dpa_edge.generation.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
+from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
+from dpa_edge.generation.sampler import DEFAULT_STITCHING, edge_sampling_preset, null_condition
+from dpa_edge.io.readers import read_text, reading
+from dpa_edge.model.assembly import AssembledMotion, assemble_motion
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.pretrained import PretrainedModel
+from dpa_edge.model.representation import MinMaxNormalizer, num_joints_from_features
+from dpa_edge.training.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
 from dpa_guidance import SamplingPreset
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
@@ -67,7 +67,7 @@ from dpa_guidance.sampling import default_commit
 __all__ = ["OUTPUT_TYPES", "MotionTransitionOutput", "MotionTransitionPipeline"]
 
 OUTPUT_TYPES = ("npz", "joints")
-"""``"npz"``: the joints plus the assembled motion and the `Transition` record (what `dpa_edge.export` and
+"""``"npz"``: the joints plus the assembled motion and the `Transition` record (what `dpa_edge.io.export` and
 `dpa_edge.cli.write_transition` save); ``"joints"``: the joint positions (and the per-step records) only."""
 
 ClassRef = str | int
@@ -161,7 +161,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
         """Load the shipped default model (``None``), a model folder, or a folder written by `save_pretrained`.
 
         A folder with a ``model_index.json`` is read as `save_pretrained` wrote it (its scheduler included);
-        any other folder must be a model folder of `dpa_edge.pretrained`'s layout (EDGE's scheduler is used).
+        any other folder must be a model folder of `dpa_edge.model.pretrained`'s layout (EDGE's scheduler is used).
 
         Raises:
             UsageError: naming the folder: it does not exist, lacks or has corrupt files (the loader's own messages,
@@ -246,7 +246,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
             target: the class it ends in (None with `timeline`).
             num_segments: K >= 2 segments of the model's length, overlapping by half; None: 6
                 (`dpa_edge.cli.DEFAULT_SEGMENTS`), or with `timeline` its last index + 1 (the only number allowed).
-            guidance: a method name of `dpa_edge.methods.METHODS` (built by `dpa_edge.methods.make_guidance` with
+            guidance: a method name of `METHODS` (built by `make_guidance` with
                 `guidance_scale`, `lam`, `stitching`, `trust_region`), or a guider (`ControlEnergyGuidance`,
                 `ScheduleGuidance`) used as configured; None: ``"mdpa"`` with the CLI's defaults.
             num_inference_steps: denoising steps >= 1.
@@ -255,17 +255,17 @@ class MotionTransitionPipeline(DiffusionPipeline):
                 recorded seed is the generator's ``initial_seed()``.
             timeline: instead of `source` and `target`, ``[(class, segment), ...]`` waypoints with segments
                 0 = s_0 < s_1 < ... (`dpa_guidance.timeline`): the motion passes through every class in turn.
-            continue_from: a `dpa_edge.continuation.Clip` or its file (``.npz``, ``.pkl``, ``.bvh``): its last frames
+            continue_from: a `Clip` or its file (``.npz``, ``.pkl``, ``.bvh``): its last frames
                 (up to one segment) are known frames, and the motion starts with them on the clip's root path;
                 the final residual of the known frames fades into the next ``overlap`` generated frames (L/2 = 15
-                for the shipped model; `dpa_edge.continuation.clip_known_frames`), so the junction continues it.
+                for the shipped model; `clip_known_frames`), so the junction continues it.
             output_type: one of `OUTPUT_TYPES`: ``"npz"`` (with the assembled motion and the `Transition` record)
                 or ``"joints"``.
             return_dict: return a `MotionTransitionOutput` (else its ``to_tuple()``).
             guidance_scale: CFG weight (or ``"edge_ramp"``) of a named method (default 2).
             lam: weight of the overlap cost of a named method; None keeps the evaluation's.
             stitching: how the segments' predictions join (`dpa_guidance.stitching`) for a named method
-                (default `dpa_edge.sampling.DEFAULT_STITCHING`).
+                (default `dpa_edge.generation.sampler.DEFAULT_STITCHING`).
             trust_region: M-DPA's radius around the ramp for ``"mdpa"``; None keeps the evaluation's (0.2).
             window_segments: stream the sequence window by window (`LongRangeSampler.stream`) with windows of this
                 many segments (>= 2); None samples all K segments together.

@@ -29,8 +29,8 @@ from scipy.stats import spearmanr
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: sweep_mdpa
 from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs  # noqa: E402
 
-from dpa_edge import evaluate  # noqa: E402
-from dpa_edge.methods import DEFAULT_MDPA, DIAGNOSTIC_METHODS, SCHEDULE_METHODS  # noqa: E402
+from dpa_edge.evaluation import compare as evaluate  # noqa: E402
+from dpa_edge.generation.methods import DEFAULT_MDPA, DIAGNOSTIC_METHODS, SCHEDULE_METHODS  # noqa: E402
 
 SCHEDULES = (*SCHEDULE_METHODS, *DIAGNOSTIC_METHODS, "mdpa")
 FIDS = ("fid_k", "fid_m", "fid_k_matched", "fid_m_matched")

@@ -2,12 +2,12 @@
 
 The comparison's transition curves slide the 30-frame classifier (`dpa_edge/pretrained/classifier`) along each
 sequence, and the rule asks the rise (10 % to 90 %) of the per-pair mean curves to span at least half of
-linear's (`dpa_edge.protocol.gradualness`). A 30-frame window averages over a whole segment, so the hard switch
+linear's (`protocol.gradualness`). A 30-frame window averages over a whole segment, so the hard switch
 (``step``) rises over about as many frames as a ramp and passes. This trains a classifier on short sub-windows
 of the training split (``--frames``, default 10; saved in ``--fine-classifier``, the evaluation's
 ``--fine-classifier``), slides it with that window and scores Linear, Sine, the hard
 switch and M-DPA (the evaluation's knobs) with both instruments: the per-pair mean-curve rise (the table's),
-the median per-sequence rise, both against linear's, and the rule. It is ``dpa_edge.evaluate.compare`` with
+the median per-sequence rise, both against linear's, and the rule. It is ``dpa_edge.evaluation.compare.compare`` with
 ``fine_classifier`` (sequence seeds from ``--seed``), read for these columns.
 
     OMP_NUM_THREADS=1 torchrun --nproc_per_node 2 benchmarks/diagnostics/gradualness_instrument.py --num-clips 500
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import torch
 
-from dpa_edge import evaluate
-from dpa_edge.classifier import accuracy
 from dpa_edge.data.windows import cut_windows, embedded_windows
-from dpa_edge.pretrained import load_pretrained
-from dpa_edge.protocol import GRADUAL_FRACTION
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation.classifier import accuracy
+from dpa_edge.evaluation.protocol import GRADUAL_FRACTION
+from dpa_edge.model.pretrained import load_pretrained
 
 METHODS = ("linear", "sine", "step", "mdpa")
 KEPT = ("rise_frames", "rise_frames_median", "max_drop", "monotone", "target_prob_end")

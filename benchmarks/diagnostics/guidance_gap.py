@@ -15,8 +15,8 @@ import json
 
 import torch
 
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, load_pretrained
-from dpa_edge.sampling import NULL_CLASS, make_model_fn
+from dpa_edge.generation.sampler import NULL_CLASS, make_model_fn
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, load_pretrained
 from dpa_guidance import edge_scheduler
 
 

@@ -18,9 +18,9 @@ import argparse
 import torch
 from guidance_gap import class_predictions_on_unconditional_paths
 
-from dpa_edge import evaluate
-from dpa_edge.methods import DEFAULT_MDPA
-from dpa_edge.pretrained import load_pretrained
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.generation.methods import DEFAULT_MDPA
+from dpa_edge.model.pretrained import load_pretrained
 from dpa_guidance import ControlEnergyGuidance
 
 PICKS = (5, 20, 40, 49)

@@ -20,11 +20,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from dpa_edge import evaluate
 from dpa_edge.cli import load_motion_model
-from dpa_edge.eval_generation import process_state
-from dpa_edge.eval_inputs import prepare
-from dpa_edge.pace_eval import PACES, paced_calibration
+from dpa_edge.evaluation import compare as evaluate
+from dpa_edge.evaluation.generate import process_state
+from dpa_edge.evaluation.inputs import prepare
+from dpa_edge.evaluation.scorecard import PACES, paced_calibration
 
 RESULTS = Path(__file__).parent / "results"
 SHOWN = ("crossing", "rise", "fid_k", "fid_m", "pj", "auj", "seam_percentile", "foot_sliding", "jerk_mean")

@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from seams import SOURCE, generate  # noqa: E402
 
 from dpa_edge.cli import load_motion_model  # noqa: E402
-from dpa_edge.methods import make_guidance  # noqa: E402
-from dpa_edge.protocol import jerk_curve, peak_jerk, seam_frames  # noqa: E402
+from dpa_edge.evaluation.protocol import jerk_curve, peak_jerk, seam_frames  # noqa: E402
+from dpa_edge.generation.methods import make_guidance  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,8 +24,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: sweep_mdpa
 from sweep_mdpa import SWEEP_SEED, format_cell, validation_inputs  # noqa: E402
 
-from dpa_edge import evaluate  # noqa: E402
-from dpa_edge.methods import DEFAULT_MDPA, SCHEDULE_METHODS  # noqa: E402
+from dpa_edge.evaluation import compare as evaluate  # noqa: E402
+from dpa_edge.generation.methods import DEFAULT_MDPA, SCHEDULE_METHODS  # noqa: E402
 
 METHODS = (*SCHEDULE_METHODS, "mdpa")
 SOURCES = ("everyday", "dance")

@@ -46,8 +46,8 @@ from dpa_edge.data.windows import (
     embedded_window_counts,
     print_window_counts,
 )
-from dpa_edge.representation import CONTACT_JOINTS, CONTACT_THRESHOLD
-from dpa_edge.skeleton import SMPL_22, forward_kinematics
+from dpa_edge.model.representation import CONTACT_JOINTS, CONTACT_THRESHOLD
+from dpa_edge.model.skeleton import SMPL_22, forward_kinematics
 
 __all__ = ["FOOT_CLEARANCE", "build", "main"]
 

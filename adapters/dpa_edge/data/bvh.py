@@ -6,7 +6,7 @@ angles in degrees; position channels replace the joint's offset (exporters put t
 position in the root OFFSET, so adding both would double it). End Sites become channel-less joints named
 ``<parent>_End``. BVH carries no unit: `unit_scale` gives metres per file unit (centimetres: 0.01).
 
-A malformed file is refused with `dpa_edge.readers.MotionFileError` naming the file (or `origin`) and the
+A malformed file is refused with `dpa_edge.io.readers.MotionFileError` naming the file (or `origin`) and the
 problem: no HIERARCHY / MOTION, a block that ends early, unknown channels, joints nested deeper than
 `MAX_DEPTH`, a 'Frames:' count that the lines do not hold, no frames, non-numbers, NaN or infinite values.
 Memory follows the lines the file holds, never a count it declares.
@@ -21,9 +21,9 @@ from pathlib import Path
 import torch
 
 from dpa_edge.data.motion import SourceMotion
-from dpa_edge.readers import MotionFileError, check_duration, read_text, reading
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.io.readers import MotionFileError, check_duration, read_text, reading
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import Skeleton
 
 __all__ = ["MAX_DEPTH", "parse_bvh", "read_bvh"]
 

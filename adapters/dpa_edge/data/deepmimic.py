@@ -18,8 +18,8 @@ from pathlib import Path
 import torch
 
 from dpa_edge.data.motion import SourceMotion
-from dpa_edge.rotations import axis_angle_to_matrix, quaternion_normalize, quaternion_to_matrix
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.rotations import axis_angle_to_matrix, quaternion_normalize, quaternion_to_matrix
+from dpa_edge.model.skeleton import Skeleton
 
 __all__ = [
     "DEEPMIMIC_FRAME_JOINTS",

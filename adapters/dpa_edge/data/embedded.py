@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from dpa_edge.data.motion import MotionClip
-from dpa_edge.rotations import matrix_to_quaternion, quaternion_to_matrix
+from dpa_edge.model.rotations import matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = [
     "EMBEDDED_PATH",

@@ -19,7 +19,7 @@ SMPL-22 at 30 fps, Z-up (as the EDGE adapter uses):
   HumanAct12 rows are not in AMASS and are left out.
 
 A malformed file (empty, truncated, not a pickle / npz / csv, a missing key, a wrong shape, no frames, NaN
-or infinite values) is refused with `dpa_edge.readers.MotionFileError` naming the file and the problem; so is a
+or infinite values) is refused with `dpa_edge.io.readers.MotionFileError` naming the file and the problem; so is a
 folder without a single motion file (the message says which files were expected and what the folder holds).
 The folder loaders read motion files only and count the others they skip (`find_aist_motions`,
 `find_amass_motions`); `dpa_edge.data.sources` reads whole data sets and reports those counts.
@@ -43,7 +43,7 @@ import torch
 from dpa_edge.data.catalog import SOURCE_CLASS
 from dpa_edge.data.motion import FPS, MotionClip
 from dpa_edge.data.resample import frame_times_from_rate, resample
-from dpa_edge.readers import (
+from dpa_edge.io.readers import (
     MotionFileError,
     check_duration,
     check_file,
@@ -55,8 +55,8 @@ from dpa_edge.readers import (
     reading,
     require_keys,
 )
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import y_up_to_z_up
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import y_up_to_z_up
 
 __all__ = [
     "AIST_FPS",

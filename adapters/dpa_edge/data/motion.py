@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
-from dpa_edge.representation import FPS  # the frame rate of every clip the package returns (EDGE's, the paper's)
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.representation import FPS  # the frame rate of every clip the package returns (EDGE's, the paper's)
+from dpa_edge.model.skeleton import Skeleton
 
 __all__ = ["FPS", "MotionClip", "SourceMotion"]
 
@@ -51,7 +51,7 @@ class SourceMotion:
 class MotionClip:
     """One motion on the SMPL 22-joint skeleton at a fixed frame rate, Z-up as the EDGE adapter uses.
 
-    Tensors are torch float32 so that they feed `dpa_edge.skeleton.forward_kinematics` and the model
+    Tensors are torch float32 so that they feed `dpa_edge.model.skeleton.forward_kinematics` and the model
     directly; ``local_rotations[:, 0]`` is the global root orientation (EDGE's Y-up -> Z-up turn applied).
 
     Attributes:

@@ -7,7 +7,7 @@ import math
 import torch
 
 from dpa_edge.data.motion import FPS, SourceMotion
-from dpa_edge.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from dpa_edge.model.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 __all__ = ["frame_times_from_rate", "resample", "resample_motion", "slerp_matrices"]
 

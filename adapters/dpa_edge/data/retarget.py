@@ -25,7 +25,7 @@ import torch
 
 from dpa_edge.data.motion import SourceMotion
 from dpa_edge.data.resample import slerp_matrices
-from dpa_edge.skeleton import SMPL_22, Skeleton, forward_kinematics, y_up_to_z_up
+from dpa_edge.model.skeleton import SMPL_22, Skeleton, forward_kinematics, y_up_to_z_up
 
 __all__ = ["ANGLE_NAMES", "RetargetMap", "angle_errors", "joint_angles", "retarget", "source_fk"]
 

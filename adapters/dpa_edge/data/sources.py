@@ -6,7 +6,7 @@ stride, the split's seed and optionally a subset of the classes. `load_split_win
 splits with a `DataSummary`: sequences and windows per class and split, the files read and skipped, the sequences
 too short for one window, and what would not work (`DataSummary.warnings`, `check_trainable`).
 
-A model trained by `dpa_edge.train` records its `DataSpec` in its ``training.json`` (key ``"data"``, folders as
+A model trained by `dpa_edge.training.train` records its `DataSpec` in its ``training.json`` (key ``"data"``, folders as
 absolute paths); `model_data_spec` reads it back and `load_model_windows` returns the windows the model was trained
 on and those held out from it, with the model's class names, for an evaluation on the model's own data.
 
@@ -48,7 +48,7 @@ from dpa_edge.data.windows import (
     sequence_split,
     stack_clip_windows,
 )
-from dpa_edge.readers import MotionFileError, read_text, reading
+from dpa_edge.io.readers import MotionFileError, read_text, reading
 
 __all__ = [
     "DATASETS",
@@ -67,7 +67,7 @@ __all__ = [
 DATASETS = ("embedded", "aist_amass")
 """The data sets a `DataSpec` names: the shipped clips, or your own AIST++ / AMASS (/ HumanML3D) copies."""
 
-_TRAINING_FILE, _CLASSES_FILE = "training.json", "classes.json"  # a model folder's records (dpa_edge.train)
+_TRAINING_FILE, _CLASSES_FILE = "training.json", "classes.json"  # a model folder's records (dpa_edge.training.train)
 _LISTED = 5  # sequences named in a message before "... N more"
 
 
@@ -435,7 +435,7 @@ def model_data_spec(model_dir: str | Path, aist_dir: str | None = None, amass_di
         ValueError: an ``aist_amass`` model whose folders are neither recorded nor given.
     """
     path = Path(model_dir) / _TRAINING_FILE
-    record = _read_json(path, "the training record of dpa_edge.train")
+    record = _read_json(path, "the training record of dpa_edge.training.train")
     if not isinstance(record, dict) or not isinstance(record.get("config"), dict):
         raise MotionFileError(path, "a training record is a JSON object with the run's 'config'")
     given = {k: v for k, v in (("aist_dir", aist_dir), ("amass_dir", amass_dir),

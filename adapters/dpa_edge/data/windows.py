@@ -12,7 +12,7 @@ training windows is merged into its neighbour (`catalog.NEIGHBOURS`). Held-out w
 repeat its cycle: they test generalisation over time within a clip, not to new captures.
 
 Mirroring (left/right) and heading rotation are optional augmentations on window sets. The normaliser
-(`dpa_edge.representation.MinMaxNormalizer`) must be fit on the training split only.
+(`dpa_edge.model.representation.MinMaxNormalizer`) must be fit on the training split only.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from dpa_edge.data.catalog import CLASSES, NEIGHBOURS, SOURCE_CLASS
 from dpa_edge.data.embedded import embedded_clips
 from dpa_edge.data.motion import MotionClip
 from dpa_edge.data.resample import slerp_matrices
-from dpa_edge.representation import motion_to_features
-from dpa_edge.skeleton import SMPL_22
+from dpa_edge.model.representation import motion_to_features
+from dpa_edge.model.skeleton import SMPL_22
 
 __all__ = [
     "EMBEDDED_STRIDE",
@@ -397,5 +397,5 @@ def rotate_heading(windows: WindowSet, angles: torch.Tensor) -> WindowSet:
 
 
 def feature_windows(windows: WindowSet) -> torch.Tensor:
-    """EDGE features (N, T, 4 + 3 + 6 * 22) of the windows, via `dpa_edge.representation`."""
+    """EDGE features (N, T, 4 + 3 + 6 * 22) of the windows, via `dpa_edge.model.representation`."""
     return motion_to_features(windows.local_rotations, windows.root_positions, SMPL_22)

@@ -5,9 +5,9 @@
 instrument's mean target probability and its standard error. The segments are sampled the way ``dpa-motion
 transition`` samples (EDGE's DDIM, 50 steps, eta 1, eps re-derived from the clipped x0, guidance scale 2), one
 batched call per pair without overlap (`dpa_guidance.pace.measure_response`). The instrument is the full-window
-transition classifier shipped beside the default model (`dpa_edge.classifier.DEFAULT_CLASSIFIER_DIR`, 30-frame
+transition classifier shipped beside the default model (`DEFAULT_CLASSIFIER_DIR`, 30-frame
 windows: one window per segment); the pace is scored later by the separately trained fine one
-(`dpa_edge.classifier.DEFAULT_FINE_CLASSIFIER_DIR`, 10-frame windows), so calibration and scoring differ.
+(`dpa_edge.evaluation.classifier.DEFAULT_FINE_CLASSIFIER_DIR`, 10-frame windows), so calibration and scoring differ.
 
 The file is ``calibration.json`` in the model folder (`CALIBRATION_FILE`, `dpa_guidance.pace.Calibration`'s JSON):
 the grid, each pair's means and standard errors, and in ``metadata`` the instrument (its folder, window and
@@ -27,10 +27,10 @@ from typing import Any
 
 import torch
 
-from dpa_edge.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier, load_classifier
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
-from dpa_edge.representation import rotation_projection, sampler_root_channels
-from dpa_edge.sampling import make_model_fn, null_condition
+from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier, load_classifier
+from dpa_edge.generation.sampler import make_model_fn, null_condition
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
+from dpa_edge.model.representation import rotation_projection, sampler_root_channels
 from dpa_guidance import LongRangeSampler, edge_scheduler
 from dpa_guidance.pace import (
     DEFAULT_PROFILE,
@@ -85,7 +85,7 @@ def _sha256(path: Path) -> str:
 
 def _shown(directory: Path) -> str:
     """A folder as the JSON records it: relative to the installed `dpa_edge` package when inside it."""
-    package = Path(__file__).resolve().parent
+    package = Path(__file__).resolve().parents[1]
     try:
         return str(Path("dpa_edge") / Path(directory).resolve().relative_to(package))
     except ValueError:
@@ -127,7 +127,7 @@ def calibrate_model(
     """Measure the model's response for every ordered pair of `classes` (module docstring).
 
     Args:
-        motion_model: the loaded model folder (`dpa_edge.pretrained.load_pretrained`).
+        motion_model: the loaded model folder (`dpa_edge.model.pretrained.load_pretrained`).
         classifier: the instrument; None loads the one in `classifier_dir`.
         classifier_dir: the instrument's folder (default the shipped full-window classifier), recorded.
         weights: the grid of fixed weights, from 0 to 1 (`dpa_guidance.pace.check_response_grid`).

@@ -12,9 +12,9 @@ seeds, segments and stitching (`CompareConfig.stitching`) for every method. The 
   class's pool split into two disjoint halves (alternating blocks of consecutive windows); the reference
   draw comes from one half and the Ground Truth row's draw from the other, with replacement when a half is
   smaller than the draw (said in the output).
-  The pairs, counts, draws, seam and gradualness rules are `dpa_edge.protocol`'s (re-exported here).
-- Scores (`dpa_edge.eval_scoring`, the same functions for every row): FID_k, FID_m and diversity of features
-  from FK joint positions (`dpa_edge.metrics`; every FID is printed with its counts), the classifier's
+  The pairs, counts, draws, seam and gradualness rules are `dpa_edge.evaluation.protocol`'s (re-exported here).
+- Scores (`dpa_edge.evaluation.scoring`, the same functions for every row): FID_k, FID_m and diversity of features
+  from FK joint positions (`dpa_edge.evaluation.metrics`; every FID is printed with its counts), the classifier's
   transition curves, the seams' velocity jumps and shape, control energy per denoising step.
 
 Options for diagnosis (`CompareConfig`; `benchmarks/diagnostics/`): ``hold_target``, the ``step`` row,
@@ -24,11 +24,11 @@ segment, so a hard switch passes its rule.
 
 This module holds `CompareConfig`, `compare` and its command line (``dpa-motion compare``, `main`); the parts:
 
-- `dpa_edge.eval_inputs`: the model's own held-out data, the class checks, the instruments, checked first (`prepare`).
-- `dpa_edge.eval_generation`: the sampler and every row's sequences, sharded over `accelerate` processes.
-- `dpa_edge.eval_scoring`: the scores, the same functions for every row and the Ground Truth.
-- `dpa_edge.eval_rows`: the optional rows (M-DPA through a timeline, M-DPA continuing real clips), ``hold_target``.
-- `dpa_edge.pace_eval`: the scorecard at a chosen pace (``--paced``, `CompareConfig.paces`; beside the rows above).
+- `inputs`: the model's own held-out data, the class checks, the instruments, checked first (`prepare`).
+- `dpa_edge.evaluation.generate`: the sampler and every row's sequences, sharded over `accelerate` processes.
+- `dpa_edge.evaluation.scoring`: the scores, the same functions for every row and the Ground Truth.
+- `rows`: the optional rows (M-DPA through a timeline, M-DPA continuing real clips), ``hold_target``.
+- `scorecard`: the scorecard at a chosen pace (``--paced``, `CompareConfig.paces`; beside the rows above).
 """
 
 from __future__ import annotations
@@ -44,18 +44,18 @@ from pathlib import Path
 
 import torch
 
-from dpa_edge import metrics
 from dpa_edge.checks import check_choice
-from dpa_edge.classifier import (  # the folders and loader re-exported: the benchmarks and tests read them here
+from dpa_edge.data.windows import WindowSet
+from dpa_edge.evaluation import metrics
+from dpa_edge.evaluation.classifier import (  # re-exported: the benchmarks and tests read them here
     DEFAULT_CLASSIFIER_DIR,
     DEFAULT_FINE_CLASSIFIER_DIR,
     MotionClassifier,
     classifier_folders,
     load_classifier,
 )
-from dpa_edge.data.windows import WindowSet
-from dpa_edge.eval_generation import Generation, check_inputs, generate, in_turns, make_sampler, process_state
-from dpa_edge.eval_inputs import (
+from dpa_edge.evaluation.generate import Generation, check_inputs, generate, in_turns, make_sampler, process_state
+from dpa_edge.evaluation.inputs import (
     CompareInputs,
     Instrument,
     add_instrument_options,
@@ -64,32 +64,7 @@ from dpa_edge.eval_inputs import (
     model_instrument,
     prepare,
 )
-from dpa_edge.eval_rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
-from dpa_edge.eval_scoring import add_gradualness, clip_classes, describe_protocol, ground_truth, score_method
-from dpa_edge.methods import (
-    COMPARE_METHODS,
-    DEFAULT_GUIDANCE_SCALE,
-    DEFAULT_MDPA,
-    DIAGNOSTIC_METHODS,
-    EXTRA_ROWS,
-    MDPAOptions,
-    make_guidance,
-    mdpa_options,
-)
-from dpa_edge.model import DanceDecoder
-from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
-from dpa_edge.pace_eval import (
-    DEFAULT_EXPONENTS,
-    PACED_METHODS,
-    PacedContext,
-    add_paced_options,
-    check_exponents,
-    check_paced_inputs,
-    check_paces,
-    paced_calibration,
-    run_paced,
-)
-from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read them from here
+from dpa_edge.evaluation.protocol import (  # re-exported: the benchmarks and tests read them from here
     continuation_clips,
     gradualness,
     ground_truth_draws,
@@ -101,9 +76,41 @@ from dpa_edge.protocol import (  # re-exported: the benchmarks and tests read th
     transition_pairs,
     velocity_jumps,
 )
-from dpa_edge.report import format_paced_table, format_table, plot_figures, plot_pace_frontier, plot_seams, write_json
-from dpa_edge.representation import MinMaxNormalizer
-from dpa_edge.sampling import DEFAULT_STITCHING, null_condition
+from dpa_edge.evaluation.report import (
+    format_paced_table,
+    format_table,
+    plot_figures,
+    plot_pace_frontier,
+    plot_seams,
+    write_json,
+)
+from dpa_edge.evaluation.rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
+from dpa_edge.evaluation.scorecard import (
+    DEFAULT_EXPONENTS,
+    PACED_METHODS,
+    PacedContext,
+    add_paced_options,
+    check_exponents,
+    check_paced_inputs,
+    check_paces,
+    paced_calibration,
+    run_paced,
+)
+from dpa_edge.evaluation.scoring import add_gradualness, clip_classes, describe_protocol, ground_truth, score_method
+from dpa_edge.generation.methods import (
+    COMPARE_METHODS,
+    DEFAULT_GUIDANCE_SCALE,
+    DEFAULT_MDPA,
+    DIAGNOSTIC_METHODS,
+    EXTRA_ROWS,
+    MDPAOptions,
+    make_guidance,
+    mdpa_options,
+)
+from dpa_edge.generation.sampler import DEFAULT_STITCHING, null_condition
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import MinMaxNormalizer
+from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
 from dpa_guidance.energy import STITCHINGS, check_stitching
 from dpa_guidance.pace import Calibration
 
@@ -117,7 +124,7 @@ __all__ = [  # with names re-exported for the benchmarks and tests
     "velocity_jumps", "waypoint_recognition", "write_json",
 ]
 METHODS = COMPARE_METHODS
-"""The compared methods in the table's order (`dpa_edge.methods.COMPARE_METHODS`; `CompareConfig.methods`)."""
+"""The compared methods in the table's order (`COMPARE_METHODS`; `CompareConfig.methods`)."""
 FRAME_TIMES = ("data", "reference")
 
 
@@ -139,7 +146,7 @@ class CompareConfig:
         feature_set: ``"aist"`` (the references') or ``"paper"`` (the reconstruction).
         diversity_pairs: ``None`` for all pairs (Bailando), else the number of sampled pairs.
         batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call (None: the default
-            for the model's device, `dpa_edge.sampling.default_max_batch_size`).
+            for the model's device, `dpa_edge.generation.sampler.default_max_batch_size`).
         gt_block: consecutive data windows per block of the disjoint GT halves.
         monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
         methods: the methods to run (a subset of `METHODS` + `DIAGNOSTIC_METHODS`).
@@ -157,11 +164,11 @@ class CompareConfig:
             ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
             segment k's tail overwrites k+1's head; `benchmarks/diagnostics/results/compare_average_stitching.md`).
         rotation_projection: project every x0 estimate's 6D rotations onto proper ones (default, as `dpa-motion`;
-            `dpa_edge.representation.rotation_projection`); False: EDGE's sampler as it is.
-        paces: the scorecard's paces (names of `dpa_edge.pace_eval.PACES`); None (default): no scorecard.
-        pace_grid: the warp exponents the continuous knobs are tuned over (`dpa_edge.pace_eval.DEFAULT_EXPONENTS`).
-        pace_tuning_sequences: tuning sequences per knob value (None: `dpa_edge.pace_eval.TUNING_PER_PAIR` per pair).
-        paced_methods: the scorecard's families (a subset of `dpa_edge.pace_eval.PACED_METHODS`, all by default).
+            `dpa_edge.model.representation.rotation_projection`); False: EDGE's sampler as it is.
+        paces: the scorecard's paces (names of `dpa_edge.evaluation.scorecard.PACES`); None (default): no scorecard.
+        pace_grid: the warp exponents the continuous knobs are tuned over (`scorecard.DEFAULT_EXPONENTS`).
+        pace_tuning_sequences: tuning sequences per knob value (None: `scorecard.TUNING_PER_PAIR` per pair).
+        paced_methods: the scorecard's families (a subset of `scorecard.PACED_METHODS`, all by default).
     """
 
     num_clips: int = 1000
@@ -246,14 +253,14 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
             with them (`load_classifier` with ``frames``); its scores and gradualness go under each row's
             ``fine``. A 30-frame window averages a whole segment, so a hard switch rises over about as many
             frames as a ramp (`benchmarks/diagnostics/results/gradualness_instrument.md`).
-        calibration: the model's calibrated response (`dpa_edge.calibration.load_calibration`), needed with
+        calibration: the model's calibrated response (`dpa_edge.evaluation.calibration.load_calibration`), needed with
             ``config.paces`` (the scorecard's calibrated, mdpa and mdpa-adam rows).
         say: prints the scorecard's progress (None: silent).
 
     Returns:
         ``{"ground_truth": {...}, "methods": {method: {...}}, "config": {...}}`` (processes other than the
         main one return the same structure with empty ``methods``); with ``config.paces`` also ``"paced"``
-        (``{pace: {method: {...}}}``, `dpa_edge.pace_eval.run_paced`) and ``"paced_config"``.
+        (``{pace: {method: {...}}}``, `dpa_edge.evaluation.scorecard.run_paced`) and ``"paced_config"``.
 
     Raises:
         ValueError: a model, classes or data that do not fit; with ``config.paces``, no fine instrument, no

@@ -1,6 +1,6 @@
-"""The evaluation's generation (`dpa_edge.evaluate.compare`): every row's sequences, sampled the same way.
+"""The evaluation's generation (`dpa_edge.evaluation.compare.compare`): every row's sequences, sampled the same way.
 
-One sampler (EDGE's DDIM, overlap L/2, `make_sampler`), one guider per method (`dpa_edge.methods.make_guidance`)
+One sampler (EDGE's DDIM, overlap L/2, `make_sampler`), one guider per method (`make_guidance`)
 with the same guidance scale, knobs and stitching. Generation shards the sequences over `accelerate` processes
 (``accelerate launch -m dpa_edge.evaluate`` on GPUs, ``torchrun --nproc_per_node P -m dpa_edge.evaluate`` on CPUs);
 each process runs a slice of the sequences and every process gathers them (`generate`); the processes score the rows
@@ -21,15 +21,15 @@ import torch
 from accelerate import PartialState
 from accelerate.utils import gather_object
 
-from dpa_edge.methods import make_guidance
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
-from dpa_edge.sampling import default_max_batch_size, make_model_fn
+from dpa_edge.generation.methods import make_guidance
+from dpa_edge.generation.sampler import default_max_batch_size, make_model_fn
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import LongRangeSampler, edge_scheduler
 
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
-    from dpa_edge.evaluate import CompareConfig
+    from dpa_edge.evaluation.compare import CompareConfig
 
 __all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "GuidanceOf", "check_inputs", "generate", "make_sampler",
            "pair_conditions", "process_state"]

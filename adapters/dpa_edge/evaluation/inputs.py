@@ -1,4 +1,4 @@
-"""The evaluation's inputs (`dpa_edge.evaluate.main`): the model's own data, its class checks, the instruments.
+"""The evaluation's inputs (`compare.main`): the model's own data, its class checks, the instruments.
 
 Any model, its own data: the command line's ground truth is the held-out split of the data the model was trained
 on (`dpa_edge.data.load_model_windows`: the folders its ``training.json`` records, or ``--aist-dir``,
@@ -19,7 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from dpa_edge.classifier import (
+from dpa_edge.data.sources import SplitWindows, load_model_windows
+from dpa_edge.data.windows import WindowSet, cut_windows
+from dpa_edge.evaluation.classifier import (
     DEFAULT_CLASSIFIER_DIR,
     DEFAULT_FINE_CLASSIFIER_DIR,
     DEFAULT_FINE_FRAMES,
@@ -30,14 +32,12 @@ from dpa_edge.classifier import (
     held_out_accuracy,
     load_classifier,
 )
-from dpa_edge.data.sources import SplitWindows, load_model_windows
-from dpa_edge.data.windows import WindowSet, cut_windows
-from dpa_edge.eval_generation import process_state
-from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
-from dpa_edge.protocol import transition_pairs
+from dpa_edge.evaluation.generate import process_state
+from dpa_edge.evaluation.protocol import transition_pairs
+from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 
 if TYPE_CHECKING:
-    from dpa_edge.evaluate import CompareConfig
+    from dpa_edge.evaluation.compare import CompareConfig
 
 __all__ = ["CompareInputs", "Instrument", "add_instrument_options", "check_compare_classes", "inputs_record",
            "model_instrument", "prepare"]
@@ -72,7 +72,7 @@ class Instrument:
 
 @dataclass(frozen=True)
 class CompareInputs:
-    """What `dpa_edge.evaluate.main` checked and loaded before the expensive work: the model, its data, instruments."""
+    """What `compare.main` checked and loaded before the expensive work: the model, its data, instruments."""
 
     loaded: PretrainedModel
     split: SplitWindows
@@ -132,13 +132,13 @@ def _check_instrument(classifier: MotionClassifier, needed: Sequence[str], data_
 
 def prepare(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedModel,
             say: Callable[[str], None]) -> CompareInputs:
-    """Everything `dpa_edge.evaluate.compare` needs, every check done before the costly work (training classifiers).
+    """Everything `compare.compare` needs, every check done before the costly work (training classifiers).
 
     The ground truth is the held-out split of the model's own data (`dpa_edge.data.load_model_windows`: the data
     its ``training.json`` records, or ``--aist-dir`` / ``--amass-dir`` / ``--humanml3d-index``). The transition
     instruments: ``--classifier`` / ``--fine-classifier`` folders, else the shipped ones when they fit the model,
     else classifiers trained on the model's training split and cached in the model folder
-    (`dpa_edge.classifier.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
+    (`dpa_edge.evaluation.classifier.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
     model's folder is never written).
 
     Raises:
@@ -198,7 +198,7 @@ def prepare(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedM
 def model_instrument(loaded: PretrainedModel, aist_dir: str | None = None, amass_dir: str | None = None,
                      humanml3d_index: str | None = None, *, frames: int | None = None,
                      report: Callable[[str], None] | None = None) -> Instrument:
-    """The transition classifier `dpa_edge.evaluate.main` uses for a model, shared with other commands (``calibrate``).
+    """The transition classifier `compare.main` uses for a model, shared with other commands (``calibrate``).
 
     The shipped one when it knows the model's classes and window, else the one cached in the model folder
     (``classifier``, ``classifier_<frames>f``), trained there now on the model's own training split if it is

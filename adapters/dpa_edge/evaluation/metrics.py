@@ -31,7 +31,7 @@ from scipy import linalg
 from scipy.spatial.distance import pdist
 
 from dpa_edge.checks import check_choice
-from dpa_edge.skeleton import SMPL_JOINT_NAMES
+from dpa_edge.model.skeleton import SMPL_JOINT_NAMES
 
 __all__ = [
     "ACCELERATIONS",

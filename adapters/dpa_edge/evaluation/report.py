@@ -1,6 +1,6 @@
 """The comparison's outputs: the markdown table, strict JSON and the paper's figures (Figs. 4 and 5).
 
-Pure functions of what `dpa_edge.evaluate.compare` returns; nothing here generates or scores.
+Pure functions of what `dpa_edge.evaluation.compare.compare` returns; nothing here generates or scores.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dpa_edge.methods import EXTRA_ROWS, LABELS, MDPA_METHODS
+from dpa_edge.generation.methods import EXTRA_ROWS, LABELS, MDPA_METHODS
 
 __all__ = ["EXTRA_ROWS", "LABELS", "format_paced_table", "format_table", "plot_figures", "plot_pace_frontier",
            "plot_seam_profile", "plot_seams", "write_json"]
@@ -86,11 +86,11 @@ _PACED_COLUMNS = (("crossing", "crossing"), ("crossing_error", "vs pace"), ("ris
                   ("fid_k", "FID_k sm"), ("fid_m", "FID_m sm"), ("fid_k_balanced", "FID_k bal"),
                   ("fid_m_balanced", "FID_m bal"), ("pj", "PJ"), ("auj", "AUJ"), ("seam_percentile", "seam pct"),
                   ("foot_sliding", "foot slide"), ("accel_mean", "acc"), ("jerk_mean", "jerk"))
-"""The scorecard's columns (`dpa_edge.pace_eval`)."""
+"""The scorecard's columns (`dpa_edge.evaluation.scorecard`)."""
 
 
 def format_paced_table(results: dict) -> str:
-    """The scorecard (`dpa_edge.pace_eval.run_paced`): a markdown table per pace, the knob chosen in each row.
+    """The scorecard (`scorecard.run_paced`): a markdown table per pace, the knob chosen in each row.
 
     Under each table: the Ground Truth's own values of the same measures, and what the knobs are.
     """
@@ -257,9 +257,9 @@ def plot_seam_profile(profiles: dict[str, np.ndarray], seams: Sequence[int], fps
     """Mean joint acceleration along the sequence, one line per method, the seams dotted; saved as a PNG.
 
     Args:
-        profiles: ``{label: (T-2,) profile}``, m/s^2 (`dpa_edge.protocol.acceleration_profile`: entry t-1 is
+        profiles: ``{label: (T-2,) profile}``, m/s^2 (`dpa_edge.evaluation.protocol.acceleration_profile`: entry t-1 is
             frame t); lines of different lengths are drawn over their own frames.
-        seams: the seam frames b (`dpa_edge.protocol.seam_frames`), drawn between frames b-1 and b.
+        seams: the seam frames b (`dpa_edge.evaluation.protocol.seam_frames`), drawn between frames b-1 and b.
         fps: the frame rate (the time axis is frame / fps).
         path: the PNG file to write (its folder is created).
         reference: a level to draw as a horizontal dashed line (e.g. the real clips' mean), or None.

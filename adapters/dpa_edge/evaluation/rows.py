@@ -1,4 +1,4 @@
-"""The evaluation's optional rows (`dpa_edge.evaluate.compare`) and its held-target protocol option.
+"""The evaluation's optional rows (`dpa_edge.evaluation.compare.compare`) and its held-target protocol option.
 
 Two optional rows (issue 9), both M-DPA with the exact solver, the same knobs, sampler, stitching, seeds and N, and
 scored by the same functions as every method:
@@ -21,7 +21,7 @@ scored by the same functions as every method:
   ``known_max_error_features``: in the model's space; the normaliser clips data outside its training range).
 
 ``hold_target`` > 1 (`held_target_conditions`) holds the target over the last segments for every method; the
-``step`` method (`dpa_edge.methods.DIAGNOSTIC_METHODS`) is an ordinary row built by `dpa_edge.methods.make_guidance`.
+``step`` method (`DIAGNOSTIC_METHODS`) is an ordinary row built by `make_guidance`.
 """
 
 from __future__ import annotations
@@ -33,14 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dpa_edge.classifier import MotionClassifier
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.eval_generation import Conditions, Generation, generate, pair_conditions, process_state
-from dpa_edge.eval_scoring import ground_truth, pose, score_method
-from dpa_edge.export import pad_to_smpl_24
-from dpa_edge.methods import LABELS
-from dpa_edge.protocol import continuation_clips, seam_metrics, timeline_waypoints
-from dpa_edge.representation import (
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.generate import Conditions, Generation, generate, pair_conditions, process_state
+from dpa_edge.evaluation.protocol import continuation_clips, seam_metrics, timeline_waypoints
+from dpa_edge.evaluation.scoring import ground_truth, pose, score_method
+from dpa_edge.generation.methods import LABELS
+from dpa_edge.io.export import pad_to_smpl_24
+from dpa_edge.model.representation import (
     FPS,
     MinMaxNormalizer,
     features_to_positions,

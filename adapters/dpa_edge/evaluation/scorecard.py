@@ -5,10 +5,10 @@ always wins it. The scorecard separates the two things a user chooses, how fast 
 pace) and how real it is on the way (the realism):
 
 - **The pace** (`pace_estimate`) is read by the fine instrument (the 10-frame classifier, trained separately from
-  the 30-frame one that calibrated the model, `dpa_edge.calibration`): its target-probability curve slid along
+  the 30-frame one that calibrated the model, `calibration`): its target-probability curve slid along
   each sequence, averaged over the sequences (every pair pooled). ``crossing`` is where that mean curve first
   reaches 1/2 (linearly interpolated), ``rise`` the span between its first crossings of 10 % and 90 % of its rise
-  (`dpa_edge.classifier.rise_length`), both on the *pace axis*: 0 at the centre of the source segment, 1 at the
+  (`classifier.rise_length`), both on the *pace axis*: 0 at the centre of the source segment, 1 at the
   centre of the target segment, frames mapped linearly (`pace_axis`), the axis on which the schedules and the
   progress profiles place segment k at ``k / (K - 1)``. A hard switch at segment j (weights 0 before j, 1 from j)
   crosses at ``j / (K - 1)`` under copy stitching (segment j's head is segment j - 1's tail, so the target starts
@@ -28,14 +28,14 @@ pace) and how real it is on the way (the realism):
   the pace lies beyond what the family reaches, flagged ``at_grid_edge``); then `REFINEMENTS` secant steps: the
   family runs at the chosen knob, the measurement joins the others, the knob is chosen again.
 - **Realism at that pace**, on the scoring seeds (those of the Table 1 rows): ``fid_k`` / ``fid_m`` against
-  held-out windows drawn with the row's own class mix (the share-matched draw of `dpa_edge.protocol`, the class
+  held-out windows drawn with the row's own class mix (the share-matched draw of `protocol`, the class
   mix the 30-frame classifier reads in the row's windows), FlowMDM's ``pj`` and ``auj`` and the other seam scores,
-  ``foot_sliding`` (`dpa_edge.metrics.foot_sliding`: the foot joints' horizontal speed while in contact), the
+  ``foot_sliding`` (`dpa_edge.evaluation.metrics.foot_sliding`: the foot joints' horizontal speed while in contact), the
   acceleration and jerk statistics; the class-balanced FIDs as ``fid_k_balanced`` / ``fid_m_balanced``.
 
 `run_paced` returns the JSON's ``paced`` (``{pace: {method: scores}}``) and ``paced_config`` (the knobs chosen,
 the tuning measurements, the instruments, the Ground Truth's own foot sliding and motion statistics). Its inputs are
-checked before any generation (`check_paced_inputs` in `dpa_edge.evaluate.compare`; on the command line
+checked before any generation (`check_paced_inputs` in `dpa_edge.evaluation.compare.compare`; on the command line
 `paced_calibration`, the model folder's calibration), its options added by `add_paced_options`.
 """
 
@@ -51,22 +51,28 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from dpa_edge import metrics
-from dpa_edge.calibration import calibration_path, load_calibration
-from dpa_edge.classifier import NO_FINE, MotionClassifier, rise_length, sequence_probabilities, window_positions
-from dpa_edge.eval_generation import Generation, generate, process_state
-from dpa_edge.eval_scoring import record_clips, score_method, window_features
-from dpa_edge.methods import MDPA_METHODS, SCHEDULE_METHODS, make_guidance
-from dpa_edge.protocol import ground_truth_draws, transition_pairs
-from dpa_edge.representation import FPS
+from dpa_edge.evaluation import metrics
+from dpa_edge.evaluation.calibration import calibration_path, load_calibration
+from dpa_edge.evaluation.classifier import (
+    NO_FINE,
+    MotionClassifier,
+    rise_length,
+    sequence_probabilities,
+    window_positions,
+)
+from dpa_edge.evaluation.generate import Generation, generate, process_state
+from dpa_edge.evaluation.protocol import ground_truth_draws, transition_pairs
+from dpa_edge.evaluation.scoring import record_clips, score_method, window_features
+from dpa_edge.generation.methods import MDPA_METHODS, SCHEDULE_METHODS, make_guidance
+from dpa_edge.model.representation import FPS
 from dpa_guidance import ScheduleGuidance
 from dpa_guidance.pace import DEFAULT_PACE_PRIOR_WEIGHT, RAMP_HALF_WIDTH, Calibration, isotonic_regression, ramp_profile
 from dpa_guidance.schedules import get_schedule, knot_schedule
 
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
-    from dpa_edge.evaluate import CompareConfig
-    from dpa_edge.pretrained import PretrainedModel
+    from dpa_edge.evaluation.compare import CompareConfig
+    from dpa_edge.model.pretrained import PretrainedModel
 
 __all__ = ["CONTRACT_KEYS", "DEFAULT_CENTRES", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
            "REFINEMENTS", "TUNING_PER_PAIR", "TUNING_SEED_OFFSET", "WarpedSchedule", "add_paced_options",
@@ -164,7 +170,7 @@ def pace_estimate(curve: Sequence[float], centres: Sequence[float], num_segments
     Returns:
         ``{"crossing", "rise", "crossing_frame", "rise_frames"}``: the crossing on the pace axis (clipped to [0, 1];
         NaN if the curve never reaches `level`), the 10-90 % rise on it (NaN where the curve rises by less than
-        `dpa_edge.classifier.MIN_RISE`), and both in frames.
+        `dpa_edge.evaluation.classifier.MIN_RISE`), and both in frames.
     """
     curve, centres = np.asarray(curve, dtype=np.float64), np.asarray(centres, dtype=np.float64)
     if curve.ndim != 1 or curve.shape != centres.shape or len(curve) < 2:
@@ -487,7 +493,7 @@ def run_paced(context: PacedContext, paces: Sequence[str], say=None) -> tuple[di
 
 def check_paced_inputs(fine_classifier: MotionClassifier | None, calibration: Calibration | None,
                        pairs: Sequence[tuple[str, str]]) -> None:
-    """Refuse `dpa_edge.evaluate.compare`'s ``paces`` without the fine instrument or a calibration of every pair."""
+    """Refuse `compare.compare`'s ``paces`` without the fine instrument or a calibration of every pair."""
     if fine_classifier is None:
         raise ValueError("the scorecard at a pace (`paces`) reads the pace with the fine instrument: give "
                          "`fine_classifier`")

@@ -1,8 +1,8 @@
-"""The evaluation's scores (`dpa_edge.evaluate.compare`): the same functions for every row and the Ground Truth.
+"""The evaluation's scores (`compare.compare`): the same functions for every row and the Ground Truth.
 
-- Features from FK joint positions, root-relative, Y-up (`dpa_edge.metrics`), frame time 1/fps of the data
+- Features from FK joint positions, root-relative, Y-up (`dpa_edge.evaluation.metrics`), frame time 1/fps of the data
   by default (``frame_time="reference"``: the references' 1/60); every FID is printed with its counts.
-- Beyond the paper: a classifier's target probability along each sequence (`dpa_edge.classifier`: source
+- Beyond the paper: a classifier's target probability along each sequence (`dpa_edge.evaluation.classifier`: source
   probability at the start, target probability at the end, monotonicity within a tolerance, the 10%-90% rise
   length), the joint-velocity jump at segment seams as a percentile of the data's frame-to-frame
   distribution, and control energy, overlap cost and objective per denoising step.
@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from dpa_edge import metrics
-from dpa_edge.classifier import (
+from dpa_edge.data.windows import WindowSet
+from dpa_edge.evaluation import metrics
+from dpa_edge.evaluation.classifier import (
     MIN_RISE,
     RISE_LEVELS,
     MotionClassifier,
@@ -33,9 +34,8 @@ from dpa_edge.classifier import (
     transition_metrics,
     window_positions,
 )
-from dpa_edge.data.windows import WindowSet
-from dpa_edge.eval_generation import process_state
-from dpa_edge.protocol import (
+from dpa_edge.evaluation.generate import process_state
+from dpa_edge.evaluation.protocol import (
     GRADUAL_FRACTION,
     JERK_WINDOW,
     SEAM_RADIUS,
@@ -52,11 +52,11 @@ from dpa_edge.protocol import (
     share_matched_draw,
     velocity_jumps,
 )
-from dpa_edge.representation import FPS, MinMaxNormalizer, features_to_positions
+from dpa_edge.model.representation import FPS, MinMaxNormalizer, features_to_positions
 from dpa_guidance import slice_windows
 
 if TYPE_CHECKING:
-    from dpa_edge.evaluate import CompareConfig
+    from dpa_edge.evaluation.compare import CompareConfig
 
 __all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "describe_protocol", "feature_fps", "ground_truth", "pose",
            "record_clips", "score_method", "window_features"]
@@ -263,7 +263,7 @@ def pose(positions: np.ndarray) -> np.ndarray:
 
 def describe_protocol(config: CompareConfig, length: int, pairs: list, counts: tuple[int, int], gt: dict,
                       fine_classifier: MotionClassifier | None = None) -> dict:
-    """The JSON's ``config`` (`dpa_edge.evaluate.compare`): every protocol setting, stated; `length`: L."""
+    """The JSON's ``config`` (`compare.compare`): every protocol setting, stated; `length`: L."""
     settings = asdict(config)
     if config.paces is None:  # no scorecard: the record of a comparison without one, as it was
         for key in ("paces", "pace_grid", "pace_tuning_sequences"):

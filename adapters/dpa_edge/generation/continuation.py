@@ -2,7 +2,7 @@
 
 A clip is read from (`CLIP_EXTENSIONS`):
 
-- ``.npz`` in this adapter's export layout (`dpa_edge.export.write_npz`): ``rotations`` (T, J, 3, 3) local,
+- ``.npz`` in this adapter's export layout (`dpa_edge.io.export.write_npz`): ``rotations`` (T, J, 3, 3) local,
   Z-up, ``root`` (T, 3) and ``fps``; read without pickle.
 - ``.pkl`` with ``smpl_poses`` (T, 72) axis-angle and ``smpl_trans`` (T, 3), through the restricted
   unpickler of `dpa_edge.data.loaders` (plain containers and numpy arrays only). With
@@ -13,7 +13,7 @@ A clip is read from (`CLIP_EXTENSIONS`):
   offsets closest to SMPL's (metres, centimetres, ...).
 
 A file that is not such a clip (empty, truncated, another format, a missing key, a wrong shape, no frames,
-NaN or infinite values, matrices that are not rotations) is refused with `dpa_edge.readers.MotionFileError`
+NaN or infinite values, matrices that are not rotations) is refused with `dpa_edge.io.readers.MotionFileError`
 naming the file and the problem.
 
 Clips at another frame rate are resampled to 30 fps (`dpa_edge.data.resample`). The clip's last ``L`` frames
@@ -44,13 +44,12 @@ from pathlib import Path
 
 import torch
 
-from dpa_edge.assembly import chain_roots
 from dpa_edge.checks import check_choice
 from dpa_edge.data.bvh import read_bvh
 from dpa_edge.data.loaders import AIST_FPS, aist_root_positions, safe_load_pickle
 from dpa_edge.data.resample import frame_times_from_rate, resample
-from dpa_edge.export import pad_to_smpl_24
-from dpa_edge.readers import (
+from dpa_edge.io.export import pad_to_smpl_24
+from dpa_edge.io.readers import (
     MotionFileError,
     check_duration,
     check_rotations,
@@ -60,9 +59,10 @@ from dpa_edge.readers import (
     reading,
     require_keys,
 )
-from dpa_edge.representation import FPS, HORIZONTAL_ROOT_CHANNELS, MinMaxNormalizer, motion_to_features
-from dpa_edge.rotations import axis_angle_to_matrix
-from dpa_edge.skeleton import SMPL_24, y_up_to_z_up
+from dpa_edge.model.assembly import chain_roots
+from dpa_edge.model.representation import FPS, HORIZONTAL_ROOT_CHANNELS, MinMaxNormalizer, motion_to_features
+from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.model.skeleton import SMPL_24, y_up_to_z_up
 from dpa_guidance import KnownFrames
 
 __all__ = [
@@ -82,7 +82,7 @@ MIN_CLIP_FRAMES = 2
 _SMPL_JOINT_COUNTS = (22, 24)
 _END_SITE_SUFFIX = "_End"  # `dpa_edge.data.bvh` names end sites <parent>_End
 _RATE_TOLERANCE = 1e-5  # a BVH's "Frame Time: 0.03333333" is 30 fps, not a rate to resample from
-_NPZ = "a motion npz of dpa_edge.export.write_npz ('rotations' (T, J, 3, 3), 'root' (T, 3), 'fps')"
+_NPZ = "a motion npz of dpa_edge.io.export.write_npz ('rotations' (T, J, 3, 3), 'root' (T, 3), 'fps')"
 _PKL = "an SMPL motion pkl (a dict with 'smpl_poses' (T, 72) and 'smpl_trans' (T, 3))"
 
 
@@ -221,9 +221,9 @@ def clip_known_frames(features: torch.Tensor, normalizer: MinMaxNormalizer, num_
 def continue_clip(segments: torch.Tensor, features: torch.Tensor, overlap: int) -> torch.Tensor:
     """Unnormalised segments (K, L, C) placed on the clip's root path, their first n frames the clip's features.
 
-    Roots are chained (`dpa_edge.assembly.chain_roots`) and shifted horizontally so that frame 0 is the clip's
+    Roots are chained (`dpa_edge.model.assembly.chain_roots`) and shifted horizontally so that frame 0 is the clip's
     first known frame; then every segment's copy of the known frames 0..n-1 takes ``features`` (n, C) exactly.
-    `dpa_edge.assembly.assemble_motion` leaves the result's chaining as it is.
+    `dpa_edge.model.assembly.assemble_motion` leaves the result's chaining as it is.
     """
     K, L = segments.shape[:2]
     if features.dim() != 2 or features.shape[1] != segments.shape[2] or features.shape[0] > L:

@@ -1,7 +1,7 @@
 """The mixing methods: their names, display labels, the evaluation's M-DPA knobs, and the guider of each.
 
 The one registry of methods for ``dpa-motion`` (`dpa_edge.cli`), the pipeline (`dpa_edge.pipeline`), the
-evaluation (`dpa_edge.evaluate`), its report (`dpa_edge.report`), the viewer and the benchmarks: every guider
+evaluation (`dpa_edge.evaluation`), its report, the viewer and the benchmarks: every guider
 of a method name is built by `make_guidance`, so the CLI's methods are the evaluated ones.
 
 - ``mdpa``: M-DPA with the exact solver; ``mdpa-adam``: the paper's 20 Adam steps (`MDPA_METHODS`).
@@ -10,7 +10,7 @@ of a method name is built by `make_guidance`, so the CLI's methods are the evalu
   abrupt reference that per-window FID rewards (`benchmarks/diagnostics/fid_vs_source_share.py`).
 - ``calibrated`` (`PACE_METHODS`, ``dpa-motion transition``): the schedule of a requested pace, the inverse of the
   model's calibrated response (`dpa_guidance.pace`); `make_guidance` takes it as ``pace``
-  (`dpa_edge.calibration.calibrated_pace`).
+  (`dpa_edge.evaluation.calibration.calibrated_pace`).
 - M-DPA at a pace: ``make_guidance("mdpa", pace=...)`` (or ``"mdpa-adam"``) is
   `dpa_guidance.pace.CalibratedControlEnergyGuidance`: the same objective, solver and knobs plus a prior toward the
   calibrated weights of the pace (``prior_weight``, default `dpa_guidance.pace.DEFAULT_PACE_PRIOR_WEIGHT`), the
@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from dpa_edge.sampling import DEFAULT_STITCHING
+from dpa_edge.generation.sampler import DEFAULT_STITCHING
 from dpa_guidance import ControlEnergyGuidance, ScheduleGuidance
 from dpa_guidance.pace import (
     DEFAULT_PACE_PRIOR_WEIGHT,
@@ -63,7 +63,7 @@ DIAGNOSTIC_METHODS = ("step",)
 """Rows run only on request: ``step`` switches to the target right after the source segment (the abrupt
 reference that per-window FID rewards; `benchmarks/diagnostics/fid_vs_source_share.py`)."""
 PACE_METHODS = ("calibrated",)
-"""Schedules at a requested pace: ``calibrated`` needs the model folder's calibration (`dpa_edge.calibration`)."""
+"""Schedules at a requested pace: ``calibrated`` needs the model folder's calibration (`evaluation.calibration`)."""
 ALL_METHODS = METHODS + DIAGNOSTIC_METHODS + PACE_METHODS
 """Every method `make_guidance` builds."""
 COMPARE_METHODS = SCHEDULE_METHODS + MDPA_METHODS
@@ -173,7 +173,7 @@ def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SC
         lam: the overlap-cost weight, replacing the knobs' (None keeps it).
         trust_region: the exact solver's radius around the ramp, replacing the knobs' (None keeps it; ``<= 0``:
             none).
-        pace: the pair's calibrated schedule of a requested profile (`dpa_edge.calibration.calibrated_pace`):
+        pace: the pair's calibrated schedule of a requested profile (`dpa_edge.evaluation.calibration.calibrated_pace`):
             required for ``"calibrated"``; for ``"mdpa"`` / ``"mdpa-adam"`` it gives M-DPA at that pace
             (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: the knobs' prior_weight, default
             `DEFAULT_PACE_PRIOR_WEIGHT`, toward the calibrated weights, the solver started at them); refused for the
@@ -195,7 +195,7 @@ def make_guidance(method: str, guidance_scale: float | str = DEFAULT_GUIDANCE_SC
     if method in PACE_METHODS:
         if pace is None:
             raise ValueError(f"method {method!r} needs `pace`, the pair's calibrated schedule "
-                             "(dpa_edge.calibration.calibrated_pace)")
+                             "(dpa_edge.evaluation.calibration.calibrated_pace)")
         return CalibratedGuidance.from_schedule(pace, guidance_scale=guidance_scale, lam=options.lam,
                                                 energy_weighting=options.energy_weighting, stitching=stitching)
     if pace is not None and method not in MDPA_METHODS:

@@ -17,8 +17,8 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 
 DEFAULT_STITCHING = "crossfade"
@@ -122,11 +122,11 @@ def edge_sampling_preset(
         max_batch_size: split each model call into chunks of at most this many segments (None: the default for
             the model's device, `default_max_batch_size`).
         root_channels: root position channels for the overlap cost's alignment; ignored when `normalizer` is
-            given (then `dpa_edge.representation.sampler_root_channels(normalizer)`: none for a root-velocity
+            given (then `dpa_edge.model.representation.sampler_root_channels(normalizer)`: none for a root-velocity
             model).
         stitching: the preset's advice for the guidance's stitching (`DEFAULT_STITCHING`; ``"copy"``: EDGE's).
         normalizer: the model's normaliser; with it the sampler projects every x0 estimate's 6D rotations onto
-            proper rotations (`dpa_edge.representation.rotation_projection`), as `dpa-motion` does. None: EDGE's
+            proper rotations (`dpa_edge.model.representation.rotation_projection`), as `dpa-motion` does. None: EDGE's
             sampler as it is.
     """
     length = model.config.seq_len if segment_length is None else segment_length

@@ -4,7 +4,7 @@ Every writer goes through `atomic_output`: the file is written under a temporary
 directory and renamed at the end, so a failed run never leaves a partial file behind.
 
 Frames: the motion is Z-up (EDGE's convention, the root rotation carrying the Y-up -> Z-up turn, the rest
-offsets Y-up). The pickle keeps that frame, as EDGE writes it; the BVH and the glTF (`dpa_edge.gltf`) are
+offsets Y-up). The pickle keeps that frame, as EDGE writes it; the BVH and the glTF (`dpa_edge.io.gltf`) are
 turned back to Y-up, the frame BVH readers such as Blender's importer expect and the one glTF prescribes.
 """
 
@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dpa_edge.assembly import AssembledMotion
-from dpa_edge.gltf import glb_bytes, gltf_document
-from dpa_edge.rotations import matrix_to_axis_angle
-from dpa_edge.skeleton import SMPL_24, Skeleton, forward_kinematics, skeleton_for_joints
+from dpa_edge.io.gltf import glb_bytes, gltf_document
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.rotations import matrix_to_axis_angle
+from dpa_edge.model.skeleton import SMPL_24, Skeleton, forward_kinematics, skeleton_for_joints
 
 __all__ = [
     "BVH_ROTATION_ORDER",
@@ -258,7 +258,7 @@ def write_bvh(path: str | Path, motion: AssembledMotion, skeleton: Skeleton | No
 
 
 def write_glb(path: str | Path, motion: AssembledMotion, skeleton: Skeleton | None = None) -> Path:
-    """Save the motion as binary glTF 2.0: joint nodes, a skinned figure, one animation (`dpa_edge.gltf`).
+    """Save the motion as binary glTF 2.0: joint nodes, a skinned figure, one animation (`dpa_edge.io.gltf`).
 
     As in the BVH, the Z-up root is turned back to Y-up and the other local rotations are kept, so the
     joint nodes' world positions are the motion's FK positions mapped (x, y, z) -> (x, z, -y), in metres.
@@ -321,4 +321,4 @@ def write_motion(path: str | Path, motion: AssembledMotion, extras: Mapping[str,
         return write_bvh(path, motion)
     if extension == ".glb":
         return write_glb(path, motion)
-    raise ValueError(f"{str(path)!r} is a video: render it with `dpa_edge.render` and `write_video`")
+    raise ValueError(f"{str(path)!r} is a video: render it with `dpa_edge.io.render` and `write_video`")

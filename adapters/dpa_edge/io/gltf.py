@@ -11,7 +11,7 @@ The file holds one scene:
 - one animation, LINEAR: a rotation channel (unit quaternions ``x, y, z, w``) per joint and a translation
   channel on the root, keyed at ``frame / fps`` seconds.
 
-The encoder expects the motion already in glTF's frame (Y-up, metres, right-handed): `dpa_edge.export`
+The encoder expects the motion already in glTF's frame (Y-up, metres, right-handed): `dpa_edge.io.export`
 turns the project's Z-up motion into it as it does for BVH.
 """
 
@@ -24,8 +24,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from dpa_edge.rotations import matrix_to_quaternion
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.rotations import matrix_to_quaternion
+from dpa_edge.model.skeleton import Skeleton
 
 __all__ = ["GLB_MAGIC", "GLB_VERSION", "JOINT_CUBE_HALF_SIZE", "BONE_HALF_WIDTH", "glb_bytes", "gltf_document"]
 

@@ -21,9 +21,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from tqdm.auto import tqdm
 
-from dpa_edge.export import atomic_output
-from dpa_edge.representation import FPS
-from dpa_edge.skeleton import SMPL_JOINT_NAMES, SMPL_PARENTS
+from dpa_edge.io.export import atomic_output
+from dpa_edge.model.representation import FPS
+from dpa_edge.model.skeleton import SMPL_JOINT_NAMES, SMPL_PARENTS
 
 __all__ = [
     "WEIGHT_COLORMAP",

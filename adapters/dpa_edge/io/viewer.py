@@ -6,7 +6,7 @@ with the same keys) into ONE HTML file: no network, no external script, style or
 (skeleton, ground grid, the skeleton's shadow, its recent root path), and under it a strip chart of its mixing
 weight along the sequence: ``frame_weights`` per frame, each segment's final-step weight as a dot, the seams,
 and, when the file has one, the curve of the classifier's target probability; a moving line marks the frame.
-Bones are coloured by the frame's mixing weight with `dpa_edge.render`'s colours (blue at the source, orange-red
+Bones are coloured by the frame's mixing weight with `dpa_edge.io.render`'s colours (blue at the source, orange-red
 at the target, right side lighter).
 
 The motions share one clock: the longest sets the scrubber and a shorter motion holds its last frame until the
@@ -14,11 +14,11 @@ set loops. The camera is shared too: drag to orbit, wheel to zoom, double-click 
 
 Keys read from a motion (anything else is ignored):
 
-- ``joints`` (T, J, 3), required: Z-up joint positions in metres, J = 22 or 24 (SMPL, `dpa_edge.skeleton`).
+- ``joints`` (T, J, 3), required: Z-up joint positions in metres, J = 22 or 24 (SMPL, `dpa_edge.model.skeleton`).
 - ``fps`` (default 30), ``method``, ``source``, ``target``, ``timeline``, ``continued_from``, ``known_frames``,
   ``window_segments``: the labels.
 - ``frame_weights`` (T,), ``weights`` (steps, K), ``segment_length``, ``overlap``: the strip chart.
-- Optional, what the instrument (the motion classifier, `dpa_edge.classifier`) reads: ``target_probability``
+- Optional, what the instrument (the motion classifier, `dpa_edge.evaluation.classifier`) reads: ``target_probability``
   (N,) and/or ``class_probabilities`` (N, C) (columns: ``probability_classes`` or ``class_names``), one row per
   frame, or per ``probability_frames`` (N,) (e.g. window centres), interpolated to every frame.
 
@@ -39,11 +39,11 @@ from typing import Any
 
 import numpy as np
 
-from dpa_edge.export import atomic_output
-from dpa_edge.methods import METHOD_TITLES
-from dpa_edge.representation import FPS
-from dpa_edge.skeleton import skeleton_for_joints
-from dpa_edge.timelines import parse_timeline
+from dpa_edge.generation.methods import METHOD_TITLES
+from dpa_edge.generation.timelines import parse_timeline
+from dpa_edge.io.export import atomic_output
+from dpa_edge.model.representation import FPS
+from dpa_edge.model.skeleton import skeleton_for_joints
 
 __all__ = [
     "DEFAULT_FPS",
@@ -61,7 +61,7 @@ MotionSource = str | Path | Mapping[str, Any]
 """A generated motion: the path of its ``.npz``, or a mapping with the same keys."""
 
 DEFAULT_FPS = FPS
-"""Frame rate of a motion without ``fps`` (EDGE's, `dpa_edge.representation.FPS`)."""
+"""Frame rate of a motion without ``fps`` (EDGE's, `dpa_edge.model.representation.FPS`)."""
 
 JOINT_SCALE = 0.001
 """Metres per embedded unit: joints are rounded to millimetres."""
@@ -428,7 +428,7 @@ _JS = r"""
   "use strict";
   var startMs = performance.now();
   var payload = JSON.parse(document.getElementById("dpa-data").textContent);
-  /* dpa_edge.render's colours: WEIGHT_COLORMAP (w = 0 source .. 1 target), right bones lightened by 0.4 */
+  /* dpa_edge.io.render's colours: WEIGHT_COLORMAP (w = 0 source .. 1 target), right bones lightened by 0.4 */
   var RAMP = [[31, 95, 168], [123, 63, 152], [209, 70, 30]];
   var RIGHT_LIGHTEN = 0.4, GRID = 0.5, GRID_HALF = 7, FOLLOW_SECONDS = 0.5, TRAIL_SECONDS = 2.0;
   /* the light hangs above the camera's left shoulder: shadows fall to the right of the view and away from it */

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import torch
 
 from dpa_edge.data.resample import slerp_matrices
-from dpa_edge.representation import FPS, HORIZONTAL_ROOT_CHANNELS, NUM_CONTACTS, ROOT_CHANNELS, split_features
-from dpa_edge.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
-from dpa_edge.skeleton import forward_kinematics
+from dpa_edge.model.representation import FPS, HORIZONTAL_ROOT_CHANNELS, NUM_CONTACTS, ROOT_CHANNELS, split_features
+from dpa_edge.model.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix
+from dpa_edge.model.skeleton import forward_kinematics
 from dpa_guidance import assemble_segments
 
 __all__ = ["AssembledMotion", "assemble_motion", "chain_roots", "crossfade_rotations", "fade_weights"]

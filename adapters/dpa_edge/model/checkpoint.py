@@ -8,7 +8,7 @@ containers, plus exactly those two class paths mapped onto inert stand-ins here;
 
 A file that is not such a checkpoint or model directory (empty, truncated, not a zip / safetensors / JSON,
 missing keys, wrong shapes, NaN or infinite weights or statistics) is refused with
-`dpa_edge.readers.MotionFileError` naming the file and the problem.
+`dpa_edge.io.readers.MotionFileError` naming the file and the problem.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from diffusers.utils import CONFIG_NAME, SAFETENSORS_WEIGHTS_NAME
 from safetensors import safe_open
 
 from dpa_edge.checks import check_choice
-from dpa_edge.model import DanceDecoder
-from dpa_edge.readers import MotionFileError, read_text, reading
-from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
+from dpa_edge.io.readers import MotionFileError, read_text, reading
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import NORMALIZER_FILENAME, MinMaxNormalizer
 
 __all__ = [
     "EDGE_NORMALIZER_CLASS",

@@ -3,7 +3,7 @@
 A FiLM transformer decoder over motion frames, conditioned through cross-attention on a 2-layer encoded
 condition sequence (plus 2 time tokens) and through FiLM on the timestep embedding plus a pooled condition.
 Parameter and buffer names follow EDGE's state dict, so an original EDGE checkpoint loads strictly
-(`dpa_edge.checkpoint`). Two conditionings:
+(`dpa_edge.model.checkpoint`). Two conditionings:
 
 - EDGE's own: a per-frame feature sequence (B, L, cond_feature_dim), e.g. 4800-d Jukebox or 35-d librosa;
 - the M-DPA paper's style classes: a class id (B,) embedded to the latent width and broadcast to the L frame

@@ -4,7 +4,7 @@ A model directory (what ``python -m dpa_edge.train`` exports to ``OUT/model``) h
 (``diffusion_pytorch_model.safetensors`` + ``config.json``, diffusers layout), ``normalizer.safetensors``,
 ``classes.json`` (class names in id order) and ``training.json`` (the `TrainConfig` and the run's facts).
 The shipped default lives in `DEFAULT_MODEL_DIR` with its ``MODEL_CARD.md``. A directory with a corrupt
-file is refused with `dpa_edge.readers.MotionFileError` naming that file and the problem.
+file is refused with `dpa_edge.io.readers.MotionFileError` naming that file and the problem.
 """
 
 from __future__ import annotations
@@ -16,16 +16,16 @@ from typing import Any
 
 import torch
 
-from dpa_edge.checkpoint import load_model_with_normalizer
 from dpa_edge.checks import check_choice
-from dpa_edge.model import DanceDecoder
-from dpa_edge.readers import MotionFileError, read_text, reading
-from dpa_edge.representation import NORMALIZER_FILENAME, MinMaxNormalizer
-from dpa_edge.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
+from dpa_edge.io.readers import MotionFileError, read_text, reading
+from dpa_edge.model.checkpoint import load_model_with_normalizer
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import NORMALIZER_FILENAME, MinMaxNormalizer
+from dpa_edge.training.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
 
 __all__ = ["DEFAULT_MODEL_DIR", "MODEL_FILES", "DefaultModel", "PretrainedModel", "load_default", "load_pretrained"]
 
-DEFAULT_MODEL_DIR = Path(__file__).with_name("pretrained") / "default"
+DEFAULT_MODEL_DIR = Path(__file__).parents[1] / "pretrained" / "default"
 MODEL_FILES = ("config.json", "diffusion_pytorch_model.safetensors", NORMALIZER_FILENAME, CLASSES_FILE, TRAINING_FILE)
 
 
@@ -59,7 +59,7 @@ DefaultModel = PretrainedModel
 
 
 def load_pretrained(directory: str | Path | None, device: str | torch.device = "cpu") -> PretrainedModel:
-    """Load a model directory exported by ``dpa_edge.train`` (layout in the module docstring).
+    """Load a model directory exported by ``dpa_edge.training.train`` (layout in the module docstring).
 
     Args:
         directory: the model directory; None: the shipped default (`load_default`).
@@ -88,7 +88,7 @@ def load_pretrained(directory: str | Path | None, device: str | torch.device = "
         if not classes or not all(isinstance(c, str) for c in classes) or len(set(classes)) != len(classes):
             raise MotionFileError(directory / CLASSES_FILE, f"must list distinct class names, got {classes!r:.80}")
         training = _read_json(directory / TRAINING_FILE, dict, "a JSON object with the run's 'config'")
-        with reading(directory / TRAINING_FILE, "the training record of dpa_edge.train"):
+        with reading(directory / TRAINING_FILE, "the training record of dpa_edge.training.train"):
             config = TrainConfig.from_dict(training.pop("config"))
         if model.config.num_classes != len(classes):
             raise MotionFileError(directory / CLASSES_FILE, f"lists {len(classes)} classes but the model has "

@@ -1,6 +1,6 @@
 """EDGE's motion features ``[4 foot contacts | 3 root position | J x 6D rotation]`` and MinMax normaliser.
 
-Motion is Z-up (convert with `dpa_edge.skeleton.y_up_to_z_up` first), 30 fps, SMPL joints (24 for EDGE:
+Motion is Z-up (convert with `dpa_edge.model.skeleton.y_up_to_z_up` first), 30 fps, SMPL joints (24 for EDGE:
 151 features; 22 for the paper: 139). Contacts are 1 where a foot joint (ankles, toes) moves less than 0.01
 per frame, and always 1 on the last frame, as EDGE labels its training data.
 """
@@ -16,8 +16,8 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from dpa_edge.rotations import matrix_to_rotation_6d, orthonormalize_6d, rotation_6d_to_matrix
-from dpa_edge.skeleton import Skeleton, forward_kinematics
+from dpa_edge.model.rotations import matrix_to_rotation_6d, orthonormalize_6d, rotation_6d_to_matrix
+from dpa_edge.model.skeleton import Skeleton, forward_kinematics
 
 __all__ = [
     "CONTACT_JOINTS",

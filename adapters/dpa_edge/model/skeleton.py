@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from dpa_edge.rotations import quaternion_to_matrix
+from dpa_edge.model.rotations import quaternion_to_matrix
 
 __all__ = [
     "SMPL_22",

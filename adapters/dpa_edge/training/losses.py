@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F  # noqa: N812
 
-from dpa_edge.representation import CONTACT_JOINTS, NUM_CONTACTS, features_to_positions
-from dpa_edge.skeleton import Skeleton
+from dpa_edge.model.representation import CONTACT_JOINTS, NUM_CONTACTS, features_to_positions
+from dpa_edge.model.skeleton import Skeleton
 
 __all__ = ["EDGE_LOSS_CONFIG", "EdgeLossConfig", "EdgeLosses", "edge_loss"]
 

@@ -1,7 +1,7 @@
 """Training a class-conditioned `DanceDecoder` with EDGE's recipe (Tseng et al. 2023, ``EDGE.train_loop``).
 
 x0 prediction under the cosine schedule over 1000 steps (diffusers' ``squaredcos_cap_v2``, EDGE's
-``cosine_beta_schedule``), EDGE's four-term objective (`dpa_edge.losses`), condition dropout 0.25 through a
+``cosine_beta_schedule``), EDGE's four-term objective (`dpa_edge.training.losses`), condition dropout 0.25 through a
 random keep mask (EDGE's learned null), Adan (``adan-pytorch``; torch's AdamW as the tested fallback), an
 EMA of the weights, gradient clipping, on `accelerate`: one CPU, one GPU, or several processes, each a share of
 the global batch: ``accelerate launch --num_processes N -m dpa_edge.train ...`` on N GPUs, ``torchrun
@@ -50,7 +50,6 @@ import torch
 from diffusers import DDPMScheduler
 from tqdm.auto import tqdm
 
-from dpa_edge.checkpoint import load_model_with_normalizer, save_model_with_normalizer
 from dpa_edge.checks import check_choice, from_fields
 from dpa_edge.data import WindowSet, feature_windows, mirror_windows, rotate_heading
 from dpa_edge.data.sources import (
@@ -61,9 +60,10 @@ from dpa_edge.data.sources import (
     load_split_windows,
     summarize_windows,
 )
-from dpa_edge.losses import EdgeLosses, edge_loss
-from dpa_edge.model import DanceDecoder
-from dpa_edge.representation import MinMaxNormalizer
+from dpa_edge.model.checkpoint import load_model_with_normalizer, save_model_with_normalizer
+from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.representation import MinMaxNormalizer
+from dpa_edge.training.losses import EdgeLosses, edge_loss
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -618,7 +618,7 @@ def load_init(directory: str | Path, config: TrainConfig) -> tuple[dict[str, tor
     classes_path = directory / CLASSES_FILE
     if not classes_path.is_file():
         raise FileNotFoundError(f"no {CLASSES_FILE} in {directory}: `init_from` takes a model folder that "
-                                f"`dpa_edge.train` exported (weights, config.json, normaliser, classes)")
+                                f"`dpa_edge.training.train` exported (weights, config.json, normaliser, classes)")
     model, normalizer = load_model_with_normalizer(directory)
     if normalizer is None:
         raise ValueError(f"{directory} has no normaliser: fine-tuning must keep the model's own normalisation")
@@ -1054,7 +1054,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dpa-motion train", description=description,
                                      epilog="Several GPUs: accelerate launch --num_processes N -m dpa_edge.train "
                                             "OPTIONS; several CPU processes: torchrun --nproc_per_node N -m "
-                                            "dpa_edge.train OPTIONS (the same options).")  # fmt: skip
+                                            "dpa_edge.training.train OPTIONS (the same options).")  # fmt: skip
     return add_train_arguments(parser)
 
 
