@@ -12,7 +12,9 @@ from edge_helpers import run
 from test_edge_export import CLASSES
 
 from dpa_edge import cli
+from dpa_edge.io import save
 from dpa_edge.io.export import SUPPORTED_EXTENSIONS
+from dpa_edge.model import pretrained
 
 
 def transition_args(model_dir, out, **overrides):
@@ -93,7 +95,7 @@ def test_trust_region_option_holds_the_weights_near_the_ramp(capsys, model_dir, 
 
 
 def test_mp4_without_ffmpeg_falls_back_to_gif_and_says_so(capsys, model_dir, tmp_path, monkeypatch):
-    monkeypatch.setattr(cli, "mp4_available", lambda: False)
+    monkeypatch.setattr(save, "mp4_available", lambda: False)
     code, _, err = run(capsys, *transition_args(model_dir, tmp_path / "t.mp4"))
     assert code == 0, err
     assert "writing a GIF instead" in err
@@ -178,7 +180,7 @@ def test_demo_quick_writes_every_file(capsys, model_dir, tmp_path):
 
 
 def test_a_missing_default_model_says_what_to_do(capsys, monkeypatch, tmp_path):
-    monkeypatch.setattr(cli, "DEFAULT_MODEL_DIR", tmp_path / "default")
+    monkeypatch.setattr(pretrained, "DEFAULT_MODEL_DIR", tmp_path / "default")
     code, _, err = run(capsys, "classes")
     assert code == 2 and "the shipped model is missing" in err and "--model DIR" in err
 

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from dpa_edge import cli, pipeline
+from dpa_edge import cli, demo, transition
 from dpa_edge.checks import check_choice
 from dpa_edge.evaluation import compare as evaluate
 from dpa_edge.evaluation import report
@@ -15,13 +15,13 @@ from dpa_edge.options import MODEL_HELP, SEED_HELP
 
 def test_every_module_reads_the_one_registry():
     assert methods.METHODS == ("mdpa", "mdpa-adam", "linear", "sigmoid", "sine")
-    assert cli.METHODS is methods.METHODS and pipeline.METHODS is methods.METHODS
+    assert cli.METHODS is methods.METHODS and transition.METHODS is methods.METHODS
     assert evaluate.METHODS == ("linear", "sigmoid", "sine", "mdpa", "mdpa-adam")  # the table's order, as before
     assert evaluate.DIAGNOSTIC_METHODS is methods.DIAGNOSTIC_METHODS == ("step",)
     assert evaluate.DEFAULT_MDPA is methods.DEFAULT_MDPA
     assert cli.make_guidance is evaluate.make_guidance is methods.make_guidance
     assert report.LABELS is methods.LABELS and report.EXTRA_ROWS is evaluate.EXTRA_ROWS is methods.EXTRA_ROWS
-    assert cli.METHOD_TITLES is viewer.METHOD_TITLES is methods.METHOD_TITLES
+    assert demo.METHOD_TITLES is viewer.METHOD_TITLES is methods.METHOD_TITLES
     assert set(methods.METHOD_TITLES) == set(methods.METHODS)
     assert set(methods.ALL_METHODS) | {"ground_truth", *methods.EXTRA_ROWS} == set(methods.LABELS)
 

@@ -8,10 +8,11 @@ from dpa_edge.model.checkpoint import load_edge_checkpoint, load_model_with_norm
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
 from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics
-from dpa_edge.training.losses import EdgeLossConfig, edge_loss
 
-_LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline"}
-"""Names imported from their module on first use (the pipeline pulls in the CLI, training and export code)."""
+_LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline",
+         "EdgeLossConfig": "training.losses", "edge_loss": "training.losses"}
+"""Names imported from their module on first use: the pipeline (diffusers' pipeline machinery) and training's loss,
+so that sampling loads no training code."""
 
 
 def __getattr__(name: str) -> object:

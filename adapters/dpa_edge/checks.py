@@ -6,9 +6,13 @@ from collections.abc import Collection, Mapping
 from dataclasses import fields
 from typing import Any, TypeVar
 
-__all__ = ["check_choice", "from_fields"]
+__all__ = ["UsageError", "check_choice", "from_fields"]
 
 T = TypeVar("T")
+
+
+class UsageError(ValueError):
+    """A mistake in what the user asked for: reported as one line on stderr, exit code 2."""
 
 
 def check_choice(name: str, value: T, choices: Collection[Any]) -> T:

@@ -1,9 +1,9 @@
 """`MotionTransitionPipeline`: class-to-class motion transitions as a diffusers ``DiffusionPipeline``.
 
-The pipeline is what ``dpa-motion transition`` runs (`dpa_edge.cli.generate_transition` calls it): EDGE's own
-long-form sampler (`dpa_edge.generation.sampler.edge_sampling_preset`) drives the model, stepped by the pipeline's
-scheduler, and only the mixing weights differ between methods (`dpa_edge.generation.methods.METHODS`). Its registered
-components are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
+The pipeline runs the transition entry point (`dpa_edge.transition.sample_transition`, as ``dpa-motion
+transition`` does): EDGE's own long-form sampler drives the model, stepped by the pipeline's scheduler, and only the
+mixing weights differ between methods (`dpa_edge.generation.methods.METHODS`). Its registered components
+are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
 `dpa_guidance.presets.edge_scheduler`); the normaliser, the class names and the training record of the model
 folder (`dpa_edge.model.pretrained`) are attributes.
 
@@ -27,7 +27,6 @@ import importlib
 import json
 import operator
 import os
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,38 +36,24 @@ import torch
 from diffusers import DiffusionPipeline, SchedulerMixin
 from diffusers.utils import BaseOutput
 
-from dpa_edge.cli import (
-    DEFAULT_STEPS,
-    Transition,
-    UsageError,
-    _check_counts,
-    _check_stream,
-    _streamed,
-    check_method,
-    class_id,
-    load_motion_model,
-    resolve_segments,
-)
-from dpa_edge.generation.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
-from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
-from dpa_edge.generation.sampler import DEFAULT_STITCHING, edge_sampling_preset, null_condition
+from dpa_edge.generation.continuation import Clip
 from dpa_edge.io.readers import read_text, reading
-from dpa_edge.model.assembly import AssembledMotion, assemble_motion
+from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.folder import CLASSES_FILE, TRAINING_FILE
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.pretrained import PretrainedModel
-from dpa_edge.model.representation import MinMaxNormalizer, num_joints_from_features
-from dpa_edge.training.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
-from dpa_guidance import SamplingPreset
+from dpa_edge.model.recipe import TrainConfig
+from dpa_edge.model.representation import MinMaxNormalizer
+from dpa_edge.transition import DEFAULT_STEPS, Transition, UsageError, load_motion_model, sample_transition
 from dpa_guidance.conversions import resolve_prediction_type
-from dpa_guidance.guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
+from dpa_guidance.guidance import TransitionGuidance
 from dpa_guidance.presets import edge_scheduler
-from dpa_guidance.sampling import default_commit
 
 __all__ = ["OUTPUT_TYPES", "MotionTransitionOutput", "MotionTransitionPipeline"]
 
 OUTPUT_TYPES = ("npz", "joints")
 """``"npz"``: the joints plus the assembled motion and the `Transition` record (what `dpa_edge.io.export` and
-`dpa_edge.cli.write_transition` save); ``"joints"``: the joint positions (and the per-step records) only."""
+`dpa_edge.io.save.write_transition` save); ``"joints"``: the joint positions (and the per-step records) only."""
 
 ClassRef = str | int
 """A class by name, or by the model's class id."""
@@ -87,7 +72,7 @@ class MotionTransitionOutput(BaseOutput):
         overlap_cost: (steps,) overlap cost per step; ``None`` when streamed.
         objective: (steps,) the objective per step; ``None`` when streamed.
         motion: with ``output_type="npz"``: the assembled motion (features, rotations, root, joints, fps).
-        transition: with ``output_type="npz"``: the `dpa_edge.cli.Transition` record, e.g. for
+        transition: with ``output_type="npz"``: the `dpa_edge.transition.Transition` record, e.g. for
             ``write_motion(path, out.motion, out.transition.records())`` or ``write_transition(path, out.transition)``.
     """
 
@@ -145,7 +130,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
     @classmethod
     def from_motion_model(cls, motion_model: PretrainedModel,
                           scheduler: SchedulerMixin | None = None) -> MotionTransitionPipeline:  # fmt: skip
-        """The pipeline of a loaded model folder (`dpa_edge.cli.load_motion_model`), its model shared, not copied.
+        """The pipeline of a loaded model folder (`load_motion_model`), its model shared, not copied.
 
         Args:
             motion_model: the loaded model folder.
@@ -165,7 +150,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
         Raises:
             UsageError: naming the folder: it does not exist, lacks or has corrupt files (the loader's own messages,
-                `dpa_edge.cli.load_motion_model`), holds another pipeline, or holds a feature-conditioned model.
+                `dpa_edge.transition.load_motion_model`), holds another pipeline, or holds a feature-conditioned model.
         """
         if path is not None and (Path(path) / "model_index.json").is_file():
             return cls._from_saved(Path(path))
@@ -245,7 +230,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
             source: the class the motion starts in, by name or id (None with `timeline`).
             target: the class it ends in (None with `timeline`).
             num_segments: K >= 2 segments of the model's length, overlapping by half; None: 6
-                (`dpa_edge.cli.DEFAULT_SEGMENTS`), or with `timeline` its last index + 1 (the only number allowed).
+                (`DEFAULT_SEGMENTS`), or with `timeline` its last index + 1 (the only number allowed).
             guidance: a method name of `METHODS` (built by `make_guidance` with
                 `guidance_scale`, `lam`, `stitching`, `trust_region`), or a guider (`ControlEnergyGuidance`,
                 `ScheduleGuidance`) used as configured; None: ``"mdpa"`` with the CLI's defaults.
@@ -299,64 +284,15 @@ class MotionTransitionPipeline(DiffusionPipeline):
         source, target = self._class_name(source), self._class_name(target)
         if timeline is not None:
             timeline = [(self._class_name(name), index) for name, index in timeline]
-        num_segments = resolve_segments(source, target, timeline, num_segments)
-        _check_counts(num_segments, num_inference_steps)
-        _check_stream(window_segments, commit_segments, continue_from is not None)
-        if window_segments is not None and commit_segments is None:
-            commit_segments = default_commit(window_segments)
-        motion_model = self.motion_model
-        if timeline is None:
-            conditions = {"source": torch.tensor(class_id(motion_model, source)),
-                          "target": torch.tensor(class_id(motion_model, target))}  # fmt: skip
-        else:
-            conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index)
-                                       for name, index in timeline]}  # fmt: skip
-            source, target = timeline[0][0], timeline[-1][0]
-        guider, method = _guidance(guidance, guidance_scale, lam, stitching, trust_region)
-        model = self.model
-        preset = self._sampling_preset()
-        sampler = preset.sampler
-        known, clip_frames = None, None
-        if continue_from is not None:
-            clip = continue_from if isinstance(continue_from, Clip) else read_clip(continue_from)
-            clip_frames = clip_features(clip, num_joints_from_features(model.config.nfeats), sampler.segment_length)
-            known = clip_known_frames(clip_frames, self.normalizer, num_segments, sampler.segment_length,
-                                      sampler.overlap)  # fmt: skip
         progress = not getattr(self, "_progress_bar_config", {}).get("disable", False)
-        common = dict(null=null_condition(model), num_segments=num_segments, feature_dim=model.config.nfeats,
-                      guidance=guider, num_inference_steps=num_inference_steps, eta=preset.eta, generator=generator,
-                      progress=progress, **conditions)  # fmt: skip
-        start = time.perf_counter()
-        result, streamed = None, None
-        if window_segments is None:
-            result = sampler.sample(known=known, **common)
-            segments = result.segments[0]
-        else:
-            committed = list(sampler.stream(window_segments=window_segments, commit_segments=commit_segments, **common))
-            segments, streamed = _streamed(committed, window_segments, commit_segments, sampler.scheduler.timesteps)
-        wall_time = time.perf_counter() - start
-        segments = self.normalizer.unnormalize(segments.to(torch.float32))
-        if clip_frames is not None:
-            segments = continue_clip(segments, clip_frames, sampler.overlap)
-        motion = assemble_motion(segments, sampler.overlap)
-        config = guider.config
-        return Transition(motion, result, method, source, target, self.classes, generator.initial_seed(),
-                          sampler.segment_length, sampler.overlap, config.guidance_scale, config.lam, wall_time,
-                          None if timeline is None else tuple((name, int(index)) for name, index in timeline),
-                          None if continue_from is None else clip.source,
-                          0 if clip_frames is None else clip_frames.shape[0], streamed,
-                          getattr(config, "trust_region", None), config.stitching,
-                          continuation_blend_frames=0 if known is None else known.blend_frames)  # fmt: skip
-
-    def _sampling_preset(self) -> SamplingPreset:
-        """EDGE's sampling preset for the model (a new one per call), stepped by the pipeline's scheduler."""
-        preset = edge_sampling_preset(self.model, normalizer=self.normalizer)
-        preset.sampler.prediction_type = resolve_prediction_type(self.scheduler, preset.sampler.prediction_type)
-        preset.sampler.scheduler = self.scheduler
-        return preset
+        return sample_transition(self.motion_model, self.scheduler, source, target, num_segments, guidance,
+                                 num_inference_steps, generator, timeline, continue_from, guidance_scale=guidance_scale,
+                                 lam=lam, stitching=stitching, trust_region=trust_region,
+                                 window_segments=window_segments, commit_segments=commit_segments,
+                                 progress=progress)  # fmt: skip
 
     def _class_name(self, value: ClassRef | None) -> str | None:
-        """A class given by name (returned as is: `dpa_edge.cli.class_id` checks it) or by id (its name)."""
+        """A class given by name (returned as is: `dpa_edge.transition.class_id` checks it) or by id (its name)."""
         if value is None or isinstance(value, str):
             return value
         if isinstance(value, bool) or not hasattr(value, "__index__"):
@@ -385,33 +321,6 @@ def _check_parts(model: object, scheduler: object, normalizer: MinMaxNormalizer 
     if len(classes) != model.config.num_classes or len(set(classes)) != len(classes):
         raise ValueError(f"`classes` must be {model.config.num_classes} distinct names (the model's classes), "
                          f"got {list(classes)}")
-
-
-def _guidance(guidance: str | TransitionGuidance | None, guidance_scale: float | str | None, lam: float | None,
-              stitching: str | None, trust_region: float | None) -> tuple[TransitionGuidance, str]:
-    """The guider and its method name: built from a method name (`make_guidance`) or given."""
-    if guidance is None or isinstance(guidance, str):
-        method = "mdpa" if guidance is None else guidance
-        scale = DEFAULT_GUIDANCE_SCALE if guidance_scale is None else guidance_scale
-        return make_guidance(check_method(method), scale, stitching=stitching or DEFAULT_STITCHING, lam=lam,
-                             trust_region=trust_region), method
-    if not isinstance(guidance, TransitionGuidance):
-        raise TypeError(f"`guidance` must be a method name (one of {', '.join(METHODS)}) or a guider "
-                        f"(ControlEnergyGuidance, ScheduleGuidance), got {type(guidance).__name__}")
-    given = [name for name, value in (("guidance_scale", guidance_scale), ("lam", lam), ("stitching", stitching),
-                                      ("trust_region", trust_region)) if value is not None]  # fmt: skip
-    if given:
-        raise UsageError(f"{', '.join(given)} configure a named method: set them on the guider itself")
-    return guidance, _method_name(guidance)
-
-
-def _method_name(guider: TransitionGuidance) -> str:
-    """The `METHODS` name of a guider (``"mdpa"``, ``"mdpa-adam"``, a schedule's name), else its class name."""
-    if isinstance(guider, ControlEnergyGuidance):
-        return "mdpa" if guider.config.solver == "exact" else f"mdpa-{guider.config.solver}"
-    if isinstance(guider, ScheduleGuidance):
-        return str(guider.config.schedule)
-    return type(guider).__name__
 
 
 def _output(transition: Transition, output_type: str) -> MotionTransitionOutput:

@@ -29,7 +29,8 @@ import torch
 
 from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier, load_classifier
 from dpa_edge.generation.sampler import make_model_fn, null_condition
-from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
+from dpa_edge.model.folder import CALIBRATION_FILE, DEFAULT_MODEL_DIR, WEIGHTS_FILE
+from dpa_edge.model.pretrained import PretrainedModel
 from dpa_edge.model.representation import rotation_projection, sampler_root_channels
 from dpa_guidance import LongRangeSampler, edge_scheduler
 from dpa_guidance.pace import (
@@ -53,7 +54,6 @@ __all__ = [
     "pair_seed",
 ]
 
-CALIBRATION_FILE = "calibration.json"
 """The calibration's file name in a model folder."""
 DEFAULT_GRID = tuple(i / 10 for i in range(11))
 """The fixed weights of `calibrate_model`: 0, 0.1, ..., 1."""
@@ -61,7 +61,6 @@ DEFAULT_SAMPLES = 8
 """Segments sampled per pair and weight."""
 DEFAULT_STEPS, DEFAULT_ETA, DEFAULT_GUIDANCE_SCALE = 50, 1.0, 2.0
 """The sampler of ``dpa-motion transition``: EDGE's 50 DDIM steps with eta 1, guidance scale 2."""
-WEIGHTS_FILE = "diffusion_pytorch_model.safetensors"
 DIGITS = 6
 """Decimals of the recorded probabilities (far below their sampling error)."""
 SEED_RULE = "pair (s, t) is sampled with torch.Generator().manual_seed(seed + C * id(s) + id(t)), C classes"

@@ -42,6 +42,7 @@ from diffusers.configuration_utils import register_to_config
 from torch import nn
 
 from dpa_edge.data.windows import WindowSet, cut_windows, mirror_windows
+from dpa_edge.model.folder import PRETRAINED_DIR
 from dpa_edge.model.representation import FPS, MinMaxNormalizer, features_to_positions
 from dpa_edge.model.skeleton import SMPL_JOINT_NAMES, forward_kinematics
 
@@ -71,9 +72,9 @@ __all__ = [
     "window_positions",
 ]
 
-DEFAULT_CLASSIFIER_DIR = Path(__file__).parents[1] / "pretrained" / "classifier"
+DEFAULT_CLASSIFIER_DIR = PRETRAINED_DIR / "classifier"
 """The shipped motion classifier of the transition metrics (30-frame windows, the embedded data's classes)."""
-DEFAULT_FINE_CLASSIFIER_DIR = Path(__file__).parents[1] / "pretrained" / "classifier_10f"
+DEFAULT_FINE_CLASSIFIER_DIR = PRETRAINED_DIR / "classifier_10f"
 """The shipped fine transition instrument (the same classifier trained on 10-frame pieces)."""
 DEFAULT_FINE_FRAMES = 10
 """Default window of the fine transition instrument (the evaluation's ``fine_classifier``): a third of a second."""

@@ -39,12 +39,10 @@ import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from dpa_edge.checks import check_choice
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.evaluation import metrics
 from dpa_edge.evaluation.classifier import (  # re-exported: the benchmarks and tests read them here
@@ -54,6 +52,7 @@ from dpa_edge.evaluation.classifier import (  # re-exported: the benchmarks and 
     classifier_folders,
     load_classifier,
 )
+from dpa_edge.evaluation.config import FRAME_TIMES, METHODS, CompareConfig
 from dpa_edge.evaluation.generate import Generation, check_inputs, generate, in_turns, make_sampler, process_state
 from dpa_edge.evaluation.inputs import (
     CompareInputs,
@@ -86,32 +85,27 @@ from dpa_edge.evaluation.report import (
 )
 from dpa_edge.evaluation.rows import RowContext, extra_rows, held_target_conditions, waypoint_recognition
 from dpa_edge.evaluation.scorecard import (
-    DEFAULT_EXPONENTS,
-    PACED_METHODS,
     PacedContext,
     add_paced_options,
-    check_exponents,
     check_paced_inputs,
-    check_paces,
     paced_calibration,
     run_paced,
 )
 from dpa_edge.evaluation.scoring import add_gradualness, clip_classes, describe_protocol, ground_truth, score_method
 from dpa_edge.generation.methods import (
-    COMPARE_METHODS,
     DEFAULT_GUIDANCE_SCALE,
     DEFAULT_MDPA,
     DIAGNOSTIC_METHODS,
     EXTRA_ROWS,
     MDPAOptions,
     make_guidance,
-    mdpa_options,
 )
 from dpa_edge.generation.sampler import DEFAULT_STITCHING, null_condition
 from dpa_edge.model.network import DanceDecoder
+from dpa_edge.model.pretrained import load_motion_model
 from dpa_edge.model.representation import MinMaxNormalizer
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
-from dpa_guidance.energy import STITCHINGS, check_stitching
+from dpa_guidance.energy import STITCHINGS
 from dpa_guidance.pace import Calibration
 
 __all__ = [  # with names re-exported for the benchmarks and tests
@@ -123,119 +117,6 @@ __all__ = [  # with names re-exported for the benchmarks and tests
     "protocol_counts", "seam_frames", "seam_metrics", "share_matched_draw", "timeline_waypoints", "transition_pairs",
     "velocity_jumps", "waypoint_recognition", "write_json",
 ]
-METHODS = COMPARE_METHODS
-"""The compared methods in the table's order (`COMPARE_METHODS`; `CompareConfig.methods`)."""
-FRAME_TIMES = ("data", "reference")
-
-
-@dataclass(frozen=True)
-class CompareConfig:
-    """Settings of `compare`; ``asdict`` of it goes into the JSON's ``config``.
-
-    Args:
-        num_clips: N, windows after slicing per method (and GT clips per draw).
-        seed: the first sequence seed (sequence i uses seed + i); also seeds the GT draws.
-        num_segments: K segments per long sequence.
-        source: the source class (default ``"everyday"`` if the model has it, else its first class).
-        targets: target classes (default every other class).
-        guidance_scale: the CFG weight of every method (EDGE's 2).
-        mdpa: M-DPA's knobs (`MDPAOptions`; a mapping of them is converted, `mdpa_options`), for both solvers
-            (the Adam solver ignores trust_region); the JSON's ``mdpa`` holds its set knobs (`MDPAOptions.as_dict`).
-        num_inference_steps, eta: EDGE's DDIM (50 steps, eta 1).
-        frame_time: ``"data"`` (1/fps of the data) or ``"reference"`` (1/60, the references').
-        feature_set: ``"aist"`` (the references') or ``"paper"`` (the reconstruction).
-        diversity_pairs: ``None`` for all pairs (Bailando), else the number of sampled pairs.
-        batch_size: sequences per ``sample()`` call; max_batch_size: segments per model call (None: the default
-            for the model's device, `dpa_edge.generation.sampler.default_max_batch_size`).
-        gt_block: consecutive data windows per block of the disjoint GT halves.
-        monotone_tolerance: largest drop of the mean target-probability curve still counted as monotone.
-        methods: the methods to run (a subset of `METHODS` + `DIAGNOSTIC_METHODS`).
-        hold_target: the last ``hold_target`` segments are the target for every method. 1 (default) pins the last
-            segment only, as the paper does; its first o frames are then the previous segment's mix (hard
-            stitching copies tails into heads), so the target holds L - o frames while the source holds L. 2 makes
-            the ends symmetric (the whole last window is the target); the schedules then run over the first K - 1
-            segments. Not with the optional rows (`benchmarks/diagnostics/results/compare_held_target.md`).
-        timeline: class names of the ``mdpa-timeline`` row (3 to K of them; None: no such row).
-        timeline_segments: their waypoint segments (default evenly spaced, `timeline_waypoints`).
-        continuation: add the ``mdpa-continuation`` row (held-out source clips continued).
-        share_matched: also score every row against a GT draw with the class mix the classifier reads in its
-            windows (``fid_k_matched``, ``fid_m_matched``; `share_matched_draw`).
-        stitching: how every method's mixed predictions agree on the overlaps (`dpa_guidance.stitching`):
-            ``"crossfade"`` (default, `DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's, the paper's:
-            segment k's tail overwrites k+1's head; `benchmarks/diagnostics/results/compare_average_stitching.md`).
-        rotation_projection: project every x0 estimate's 6D rotations onto proper ones (default, as `dpa-motion`;
-            `dpa_edge.model.representation.rotation_projection`); False: EDGE's sampler as it is.
-        paces: the scorecard's paces (names of `dpa_edge.evaluation.scorecard.PACES`); None (default): no scorecard.
-        pace_grid: the warp exponents the continuous knobs are tuned over (`scorecard.DEFAULT_EXPONENTS`).
-        pace_tuning_sequences: tuning sequences per knob value (None: `scorecard.TUNING_PER_PAIR` per pair).
-        paced_methods: the scorecard's families (a subset of `scorecard.PACED_METHODS`, all by default).
-    """
-
-    num_clips: int = 1000
-    seed: int = 0
-    num_segments: int = 5
-    source: str | None = None
-    targets: tuple[str, ...] | None = None
-    guidance_scale: float = DEFAULT_GUIDANCE_SCALE
-    mdpa: MDPAOptions = DEFAULT_MDPA
-    num_inference_steps: int = 50
-    eta: float = 1.0
-    frame_time: str = "data"
-    feature_set: str = "aist"
-    diversity_pairs: int | None = None
-    batch_size: int = 64
-    max_batch_size: int | None = None
-    gt_block: int = 6
-    monotone_tolerance: float = 0.1
-    methods: tuple[str, ...] = METHODS
-    timeline: tuple[str, ...] | None = None
-    timeline_segments: tuple[int, ...] | None = None
-    continuation: bool = False
-    hold_target: int = 1
-    share_matched: bool = False
-    stitching: str = DEFAULT_STITCHING
-    rotation_projection: bool = True
-    paces: tuple[str, ...] | None = None
-    pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
-    pace_tuning_sequences: int | None = None
-    paced_methods: tuple[str, ...] = PACED_METHODS
-
-    def __post_init__(self) -> None:
-        for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
-            if int(getattr(self, name)) < (2 if name in ("num_clips", "num_segments") else 1):
-                raise ValueError(f"`{name}` is too small, got {getattr(self, name)}")
-        if int(self.seed) < 0:  # numpy's generators take seeds >= 0 only
-            raise ValueError(f"`seed` must be >= 0, got {self.seed}")
-        check_stitching(self.stitching)
-        check_choice("frame_time", self.frame_time, FRAME_TIMES)
-        check_choice("feature_set", self.feature_set, metrics.FEATURE_SETS)
-        unknown = [m for m in self.methods if m not in METHODS + DIAGNOSTIC_METHODS]
-        if unknown or not self.methods:
-            raise ValueError(f"`methods` must be a non-empty subset of {METHODS + DIAGNOSTIC_METHODS}, "
-                             f"got {list(self.methods)}")
-        if not 1 <= int(self.hold_target) <= self.num_segments - 2:
-            raise ValueError(f"`hold_target` must be 1 .. K - 2 = {self.num_segments - 2} (at least one segment "
-                             f"between the source and the held target), got {self.hold_target}")
-        if self.hold_target > 1 and (self.timeline is not None or self.continuation):
-            raise ValueError("`hold_target` > 1 cannot be combined with the timeline or continuation rows")
-        object.__setattr__(self, "mdpa", mdpa_options(self.mdpa))  # frozen: converted once, here
-        if self.timeline is not None:
-            timeline_waypoints(self.timeline, self.num_segments, self.timeline_segments)
-        elif self.timeline_segments is not None:
-            raise ValueError("`timeline_segments` needs `timeline` (the class names of the waypoints)")
-        if self.paces is not None:
-            object.__setattr__(self, "paces", check_paces(self.paces))
-            object.__setattr__(self, "pace_grid", check_exponents(self.pace_grid))
-            if self.hold_target > 1:
-                raise ValueError("`paces` (the scorecard) cannot be combined with `hold_target` > 1")
-            if self.pace_tuning_sequences is not None and int(self.pace_tuning_sequences) < 1:
-                raise ValueError(f"`pace_tuning_sequences` must be >= 1, got {self.pace_tuning_sequences}")
-            unknown = [m for m in self.paced_methods if m not in PACED_METHODS]
-            if unknown or not self.paced_methods:
-                raise ValueError(f"`paced_methods` must be a non-empty subset of {list(PACED_METHODS)}, got "
-                                 f"{list(self.paced_methods)}")
-
-
 def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: Sequence[str], gt_windows: WindowSet,
             classifier: MotionClassifier, config: CompareConfig | None = None,
             fine_classifier: MotionClassifier | None = None, calibration: Calibration | None = None,
@@ -408,8 +289,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(error))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    from dpa_edge.cli import load_motion_model  # here: dpa_edge.cli runs this module's main
-
     is_main = process_state().is_main_process
     say = print if is_main and not args.quiet else (lambda *_: None)
     try:

@@ -29,7 +29,7 @@ from dpa_guidance import LongRangeSampler, edge_scheduler
 
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
-    from dpa_edge.evaluation.compare import CompareConfig
+    from dpa_edge.evaluation.config import CompareConfig
 
 __all__ = ["NOISE_SEED_OFFSET", "Conditions", "Generation", "GuidanceOf", "check_inputs", "generate", "make_sampler",
            "pair_conditions", "process_state"]

@@ -37,7 +37,7 @@ from dpa_edge.evaluation.protocol import transition_pairs
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 
 if TYPE_CHECKING:
-    from dpa_edge.evaluation.compare import CompareConfig
+    from dpa_edge.evaluation.config import CompareConfig
 
 __all__ = ["CompareInputs", "Instrument", "add_instrument_options", "check_compare_classes", "inputs_record",
            "model_instrument", "prepare"]

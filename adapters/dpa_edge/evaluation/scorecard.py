@@ -60,6 +60,14 @@ from dpa_edge.evaluation.classifier import (
     sequence_probabilities,
     window_positions,
 )
+from dpa_edge.evaluation.config import (  # re-exported: the scorecard's choices
+    DEFAULT_EXPONENTS,
+    PACED_METHODS,
+    PACES,
+    CompareConfig,
+    check_exponents,
+    check_paces,
+)
 from dpa_edge.evaluation.generate import Generation, generate, process_state
 from dpa_edge.evaluation.protocol import ground_truth_draws, transition_pairs
 from dpa_edge.evaluation.scoring import record_clips, score_method, window_features
@@ -71,7 +79,6 @@ from dpa_guidance.schedules import get_schedule, knot_schedule
 
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet
-    from dpa_edge.evaluation.compare import CompareConfig
     from dpa_edge.model.pretrained import PretrainedModel
 
 __all__ = ["CONTRACT_KEYS", "DEFAULT_CENTRES", "DEFAULT_EXPONENTS", "KNOBS", "PACED_METHODS", "PACES", "PACE_LEVEL",
@@ -80,16 +87,10 @@ __all__ = ["CONTRACT_KEYS", "DEFAULT_CENTRES", "DEFAULT_EXPONENTS", "KNOBS", "PA
            "family_guidance", "knob_grid", "knob_name", "pace_axis", "pace_estimate", "paced_calibration", "run_paced",
            "step_weights", "target_curves"]
 
-PACES = {"fast": 1 / 3, "medium": 1 / 2, "slow": 2 / 3}
-"""The paces of the scorecard: the crossing each requests (on the pace axis, module docstring)."""
-PACED_METHODS = ("linear", "sigmoid", "sine", "calibrated", "mdpa", "mdpa-adam", "step")
-"""The method families of the scorecard, in its order."""
 CONTRACT_KEYS = ("crossing", "rise", "fid_k", "fid_m", "pj", "auj", "foot_sliding")
 """The keys every ``paced[pace][method]`` entry has (the JSON contract; more are allowed)."""
 PACE_LEVEL = 0.5
 """The target probability whose first crossing is the pace."""
-DEFAULT_EXPONENTS = tuple(2.0 ** (e / 2) for e in range(-3, 4))
-"""The exponent grid of the continuous knobs: 2^-1.5 .. 2^1.5 (0.35 .. 2.83), a factor sqrt(2) apart."""
 DEFAULT_CENTRES = tuple(0.2 + 0.075 * i for i in range(9))
 """The centre grid of the calibrated families' ramp profile: 0.2 .. 0.8, 9 points."""
 REFINEMENTS = 1
@@ -107,25 +108,6 @@ KNOBS = {
     "step": "switching segment j (weights 0 before j, 1 from j)",
 }
 """What each family's one knob is."""
-
-
-def check_paces(names: Sequence[str]) -> tuple[str, ...]:
-    """`names` if each is a pace of `PACES` (at least one, no repeats), else a ValueError listing them."""
-    names = tuple(names)
-    unknown = [n for n in names if n not in PACES]
-    if unknown or not names or len(set(names)) != len(names):
-        raise ValueError(f"unknown or repeated pace(s) {unknown or list(names)}; choose from: {', '.join(PACES)} "
-                         f"(crossing at {', '.join(f'{v:.3g}' for v in PACES.values())})")
-    return names
-
-
-def check_exponents(exponents: Sequence[float]) -> tuple[float, ...]:
-    """A grid of warp exponents, checked: at least 2 finite numbers > 0, increasing strictly."""
-    grid = tuple(float(a) for a in exponents)
-    if len(grid) < 2 or not all(math.isfinite(a) and a > 0 for a in grid) or any(b <= a for a, b in
-                                                                                zip(grid, grid[1:])):
-        raise ValueError(f"the pace grid must be at least 2 exponents > 0, increasing strictly, got {list(grid)}")
-    return grid
 
 
 # ---------------------------------------------------------------------------------------------- the pace measure

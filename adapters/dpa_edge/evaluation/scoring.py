@@ -56,7 +56,7 @@ from dpa_edge.model.representation import FPS, MinMaxNormalizer, features_to_pos
 from dpa_guidance import slice_windows
 
 if TYPE_CHECKING:
-    from dpa_edge.evaluation.compare import CompareConfig
+    from dpa_edge.evaluation.config import CompareConfig
 
 __all__ = ["FINE_KEYS", "add_gradualness", "clip_classes", "describe_protocol", "feature_fps", "ground_truth", "pose",
            "record_clips", "score_method", "window_features"]

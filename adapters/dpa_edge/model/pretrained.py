@@ -16,17 +16,17 @@ from typing import Any
 
 import torch
 
-from dpa_edge.checks import check_choice
+from dpa_edge.checks import UsageError, check_choice
 from dpa_edge.io.readers import MotionFileError, read_text, reading
 from dpa_edge.model.checkpoint import load_model_with_normalizer
+from dpa_edge.model.folder import CLASSES_FILE, DEFAULT_MODEL_DIR, MODEL_FILES, TRAINING_FILE
 from dpa_edge.model.network import DanceDecoder
-from dpa_edge.model.representation import NORMALIZER_FILENAME, MinMaxNormalizer
-from dpa_edge.training.train import CLASSES_FILE, TRAINING_FILE, TrainConfig
+from dpa_edge.model.recipe import TrainConfig
+from dpa_edge.model.representation import MinMaxNormalizer
 
-__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FILES", "DefaultModel", "PretrainedModel", "load_default", "load_pretrained"]
+__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FILES", "DefaultModel", "PretrainedModel", "load_default", "load_motion_model",
+           "load_pretrained"]
 
-DEFAULT_MODEL_DIR = Path(__file__).parents[1] / "pretrained" / "default"
-MODEL_FILES = ("config.json", "diffusion_pytorch_model.safetensors", NORMALIZER_FILENAME, CLASSES_FILE, TRAINING_FILE)
 
 
 @dataclass(frozen=True)
@@ -113,3 +113,22 @@ def load_default(device: str | torch.device = "cpu") -> DefaultModel:
         raise FileNotFoundError(f"the default model is missing: no directory {DEFAULT_MODEL_DIR}; reinstall "
                                 "dpa-guidance or train one with `python -m dpa_edge.train --config default`")
     return load_pretrained(DEFAULT_MODEL_DIR, device)
+
+
+def load_motion_model(directory: str | Path | None = None) -> PretrainedModel:
+    """Load a model folder (`dpa_edge.model.folder`), or the shipped default with ``None``, for a person.
+
+    Raises:
+        UsageError: naming the directory, when it is missing, incomplete, unreadable or not class-conditioned.
+    """
+    hint = " (the shipped model is missing: reinstall dpa-guidance, or pass --model DIR)" if directory is None else ""
+    directory = DEFAULT_MODEL_DIR if directory is None else Path(directory)
+    try:
+        loaded = load_pretrained(directory)
+    except (FileNotFoundError, ValueError) as error:  # these name the directory already
+        raise UsageError(f"{error}{hint if not directory.is_dir() else ''}") from None
+    except Exception as error:  # a corrupt file fails in many ways (JSON, safetensors, shapes): name the directory
+        raise UsageError(f"cannot load the model in {str(directory)!r}: {error}") from error
+    if not loaded.model.is_class_conditional:
+        raise UsageError(f"the model in {str(directory)!r} is conditioned on features, not on classes")
+    return loaded

@@ -16,6 +16,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
+from dpa_edge.model.folder import NORMALIZER_FILE
 from dpa_edge.model.rotations import matrix_to_rotation_6d, orthonormalize_6d, rotation_6d_to_matrix
 from dpa_edge.model.skeleton import Skeleton, forward_kinematics
 
@@ -58,7 +59,7 @@ HORIZONTAL_ROOT_CHANNELS = (4, 5)
 CONTACT_THRESHOLD = 0.01
 """A foot joint is in contact when it moves less than this per frame (metres, at 30 fps)."""
 
-NORMALIZER_FILENAME = "normalizer.safetensors"
+NORMALIZER_FILENAME = NORMALIZER_FILE
 
 _ROTATION_START = NUM_CONTACTS + len(ROOT_CHANNELS)
 
