@@ -6,7 +6,6 @@ from .energy import MixingProblem
 from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
 from .known import KnownFrames
 from .pace import CalibratedGuidance, CalibratedSchedule, Calibration, calibrated_schedule, progress_profile
-from .presets import SamplingPreset, edge_preset, edge_scheduler
 from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule, step_schedule
 from .solvers import solve_adam, solve_exact
@@ -27,15 +26,12 @@ __all__ = [
     "MixingProblem",
     "SampleResult",
     "SegmentConditions",
-    "SamplingPreset",
     "ScheduleGuidance",
     "StreamedSegment",
     "TransitionGuidance",
     "assemble_segments",
     "calibrated_schedule",
     "cosine_schedule",
-    "edge_preset",
-    "edge_scheduler",
     "linear_schedule",
     "progress_profile",
     "segment_conditions",

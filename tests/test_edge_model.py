@@ -296,8 +296,8 @@ def test_class_model_matches_the_plain_reference_with_the_token_on_every_frame()
 
 
 def test_preconditioning_starts_from_the_identity_and_keeps_edge_keys(tmp_path):
+    from dpa_edge import edge_scheduler
     from dpa_edge.model.network import cosine_alphas_cumprod
-    from dpa_guidance import edge_scheduler
 
     torch.testing.assert_close(cosine_alphas_cumprod(), edge_scheduler().alphas_cumprod, atol=1e-6, rtol=0)
     plain = _model()

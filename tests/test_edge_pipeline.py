@@ -14,12 +14,12 @@ from diffusers import DDIMScheduler, DiffusionPipeline
 from test_edge_export import CLASSES, make_tiny_model_dir
 
 from dpa_edge import DanceDecoder, MinMaxNormalizer, MotionTransitionOutput, MotionTransitionPipeline, cli
+from dpa_edge.generation.preset import edge_scheduler
 from dpa_edge.io.export import write_motion
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR
 from dpa_edge.model.representation import feature_dim
 from dpa_edge.pipeline import OUTPUT_TYPES
 from dpa_guidance import ScheduleGuidance
-from dpa_guidance.presets import edge_scheduler
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "motion_pipeline.py"
 SMALL = {"num_segments": 3, "num_inference_steps": 2}

@@ -4,9 +4,9 @@ import pytest
 import torch
 from conftest import gaussian_model, make_problem_tensors
 
+from dpa_edge.generation.preset import edge_preset, edge_scheduler
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.energy import MixingProblem
-from dpa_guidance.presets import edge_preset, edge_scheduler
 from dpa_guidance.stitching import fade_in, overlap_add, segment_windows, split_segments, stitch_overlaps
 from dpa_guidance.testing import NULL_CLASS
 

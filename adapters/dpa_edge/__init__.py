@@ -3,6 +3,7 @@
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 
+from dpa_edge.generation.preset import SamplingPreset, edge_preset, edge_scheduler
 from dpa_edge.generation.sampler import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
 from dpa_edge.model.checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
 from dpa_edge.model.network import DanceDecoder
@@ -33,13 +34,16 @@ __all__ = [
     "ROOT_CHANNELS",
     "SMPL_22",
     "SMPL_24",
+    "SamplingPreset",
     "DanceDecoder",
     "EdgeLossConfig",
     "MinMaxNormalizer",
     "MotionTransitionOutput",
     "MotionTransitionPipeline",
     "edge_loss",
+    "edge_preset",
     "edge_sampling_preset",
+    "edge_scheduler",
     "features_to_motion",
     "forward_kinematics",
     "load_edge_checkpoint",

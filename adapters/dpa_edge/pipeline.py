@@ -4,7 +4,7 @@ The pipeline runs the transition entry point (`dpa_edge.transition.sample_transi
 transition`` does): EDGE's own long-form sampler drives the model, stepped by the pipeline's scheduler, and only the
 mixing weights differ between methods (`dpa_edge.generation.methods.METHODS`). Its registered components
 are the ``model`` (a class-conditioned `DanceDecoder`) and the ``scheduler`` (EDGE's DDIM,
-`dpa_guidance.presets.edge_scheduler`); the normaliser, the class names and the training record of the model
+`edge_scheduler`); the normaliser, the class names and the training record of the model
 folder (`dpa_edge.model.pretrained`) are attributes.
 
 ``save_pretrained(DIR)`` writes diffusers' layout: ``DIR/model_index.json``, ``DIR/scheduler/`` and ``DIR/model/``,
@@ -37,6 +37,7 @@ from diffusers import DiffusionPipeline, SchedulerMixin
 from diffusers.utils import BaseOutput
 
 from dpa_edge.generation.continuation import Clip
+from dpa_edge.generation.preset import edge_scheduler
 from dpa_edge.io.readers import read_text, reading
 from dpa_edge.model.assembly import AssembledMotion
 from dpa_edge.model.folder import CLASSES_FILE, TRAINING_FILE
@@ -47,7 +48,6 @@ from dpa_edge.model.representation import MinMaxNormalizer
 from dpa_edge.transition import DEFAULT_STEPS, Transition, UsageError, load_motion_model, sample_transition
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import TransitionGuidance
-from dpa_guidance.presets import edge_scheduler
 
 __all__ = ["OUTPUT_TYPES", "MotionTransitionOutput", "MotionTransitionPipeline"]
 
@@ -91,7 +91,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
     Args:
         model: a class-conditioned `DanceDecoder` (a registered component).
-        scheduler: EDGE's DDIM (`dpa_guidance.presets.edge_scheduler`) or another scheduler for an x0 (``"sample"``)
+        scheduler: EDGE's DDIM (`edge_scheduler`) or another scheduler for an x0 (``"sample"``)
             model (a registered component).
         normalizer: the model's `MinMaxNormalizer` (required; optional in the signature only because diffusers
             takes an ``__init__``'s required arguments for its components).
@@ -134,7 +134,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
         Args:
             motion_model: the loaded model folder.
-            scheduler: the scheduler (default a new `dpa_guidance.presets.edge_scheduler`).
+            scheduler: the scheduler (default a new `edge_scheduler`).
         """
         pipeline = cls(motion_model.model, edge_scheduler() if scheduler is None else scheduler,
                        motion_model.normalizer, motion_model.classes, motion_model.config, motion_model.metadata)

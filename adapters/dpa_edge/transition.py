@@ -25,16 +25,16 @@ from dpa_edge.evaluation.calibration import calibrated_pace
 from dpa_edge.generation.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
 from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.generation.methods import check_method as _check_method_name
+from dpa_edge.generation.preset import SamplingPreset, edge_scheduler
 from dpa_edge.generation.sampler import DEFAULT_STITCHING, edge_sampling_preset, null_condition
 from dpa_edge.generation.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_edge.model.assembly import AssembledMotion, assemble_motion
 from dpa_edge.model.pretrained import PretrainedModel, load_motion_model
 from dpa_edge.model.representation import num_joints_from_features
-from dpa_guidance import SampleResult, SamplingPreset, StreamedSegment
+from dpa_guidance import SampleResult, StreamedSegment
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidance
 from dpa_guidance.pace import DEFAULT_PROFILE, CalibratedSchedule, Profile
-from dpa_guidance.presets import edge_scheduler
 from dpa_guidance.sampling import default_commit
 from dpa_guidance.stitching import overlap_add
 from dpa_guidance.timeline import check_timeline_indices

@@ -14,12 +14,12 @@ import argparse
 
 import torch
 
+from dpa_edge import edge_scheduler
 from dpa_edge.data.windows import embedded_windows, feature_windows
 from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
 from dpa_edge.generation.sampler import make_model_fn, sample_classes
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, load_pretrained
 from dpa_edge.model.representation import FPS, features_to_positions
-from dpa_guidance import edge_scheduler
 
 CLASSIFIER = DEFAULT_CLASSIFIER_DIR
 

@@ -15,9 +15,9 @@ import json
 
 import torch
 
+from dpa_edge import edge_scheduler
 from dpa_edge.generation.sampler import NULL_CLASS, make_model_fn
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, load_pretrained
-from dpa_guidance import edge_scheduler
 
 
 @torch.no_grad()

@@ -28,11 +28,12 @@ from typing import Any
 import torch
 
 from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier, load_classifier
+from dpa_edge.generation.preset import edge_scheduler
 from dpa_edge.generation.sampler import make_model_fn, null_condition
 from dpa_edge.model.folder import CALIBRATION_FILE, DEFAULT_MODEL_DIR, WEIGHTS_FILE
 from dpa_edge.model.pretrained import PretrainedModel
 from dpa_edge.model.representation import rotation_projection, sampler_root_channels
-from dpa_guidance import LongRangeSampler, edge_scheduler
+from dpa_guidance import LongRangeSampler
 from dpa_guidance.pace import (
     DEFAULT_PROFILE,
     CalibratedSchedule,
@@ -190,7 +191,7 @@ def calibrate_model(
                        "folder": _shown(Path(classifier_dir)), "window_frames": int(classifier.config.window),
                        "classes": list(classifier.classes),
                        "weights_sha256": _weights_sha256(Path(classifier_dir))},
-        "sampler": {"scheduler": "EDGE's DDIM (dpa_guidance.edge_scheduler)", "num_inference_steps":
+        "sampler": {"scheduler": "EDGE's DDIM (dpa_edge.edge_scheduler)", "num_inference_steps":
                     int(num_inference_steps), "eta": DEFAULT_ETA, "guidance_scale": float(guidance_scale),
                     "segment_length": length, "overlap": 0, "use_clipped_model_output": True,
                     "rotation_projection": True},

@@ -22,10 +22,11 @@ from accelerate import PartialState
 from accelerate.utils import gather_object
 
 from dpa_edge.generation.methods import make_guidance
+from dpa_edge.generation.preset import edge_scheduler
 from dpa_edge.generation.sampler import default_max_batch_size, make_model_fn
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
-from dpa_guidance import LongRangeSampler, edge_scheduler
+from dpa_guidance import LongRangeSampler
 
 if TYPE_CHECKING:
     from dpa_edge.data.windows import WindowSet

@@ -1,4 +1,4 @@
-"""Sampler presets that reproduce a known system's own long-form sampling."""
+"""EDGE's own long-form sampling as a preset of the core's sampler: its DDIM scheduler and settings."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 from diffusers import DDIMScheduler
 
-from .sampling import LongRangeSampler, ModelFn
-from .stitching import DEFAULT_BLEND_WINDOW
+from dpa_guidance.sampling import LongRangeSampler, ModelFn
+from dpa_guidance.stitching import DEFAULT_BLEND_WINDOW
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from dpa_edge.generation.preset import SamplingPreset, edge_preset, edge_scheduler
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
-from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 
 DEFAULT_STITCHING = "crossfade"
 """How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
