@@ -19,7 +19,7 @@ pace) and how real it is on the way (the realism):
   the schedules (linear, sigmoid, sine) run ``f(u^a)``, a time warp of their argument by an exponent a (ends kept, a
   > 1 later); ``calibrated`` runs the calibrated schedule of a ramp profile centred at c
   (`dpa_guidance.pace.ramp_profile`: it crosses 1/2 at ``u = c``, its slope fixed; why not the power profile
-  ``u^a``: docs/findings.md, section 1b); ``mdpa`` and ``mdpa-adam`` get the same requested profile as their pace
+  ``u^a``: docs/findings.md, section 2); ``mdpa`` and ``mdpa-adam`` get the same requested profile as their pace
   (`dpa_guidance.pace.CalibratedControlEnergyGuidance`: a prior toward its calibrated weights, the solver started
   there, still solved exactly per step or with Adam); ``step`` its switching segment j = 1 .. K - 1. Each family
   runs every value of its grid (`DEFAULT_EXPONENTS`, `DEFAULT_CENTRES`, or the K - 1 segments) on the tuning
