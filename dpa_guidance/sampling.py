@@ -292,11 +292,8 @@ class LongRangeSampler:
                 denoising. A smaller commit looks further ahead and costs more: C = 1 looks W - 1 segments
                 ahead and denoises every segment W times; the default looks one segment ahead (the next
                 segment, whose head is the committed segment's tail, shapes it) at about ``W / (W - 1)`` times
-                the whole sequence's cost. Measured (README, "Speed"; `benchmarks/bench_streaming.py`, its
-                transformer): the defaults (W = 6, C = 5) stream at 0.80-1.22 x the whole sequence's throughput
-                over 16-256 segments; at W = 4, C = 3 gives 0.73-0.76 x, C = 2 0.51 x, C = 1 0.24 x. A model
-                whose small batches cost more per sequence needs a larger window (`dpa-motion`'s shipped model:
-                W = 12 for 0.73-0.78 x over 59 segments, W = 16 for 0.84 x).
+                the whole sequence's cost. A model whose small batches cost more per sequence needs a larger
+                window (the measured trade-offs: `docs/benchmarks.md`, "Streaming").
             batch_size: B.
             feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()``; required).
             guidance: a :class:`ControlEnergyGuidance` (default) or :class:`ScheduleGuidance`.

@@ -28,11 +28,9 @@ __all__ = [
 DEFAULT_PACE_PRIOR_WEIGHT = 2.5
 """`CalibratedControlEnergyGuidance`'s prior weight: about the median curvature of J per interior segment.
 
-The check that chose it: the shipped EDGE model, everyday -> dance, 2 sequences, 50 DDIM steps at the evaluation's
-knobs (``lam = 10``, ``ddim`` weighting, crossfade), gives J's diagonal ``Q_kk`` (J = w^T Q w + ...) at 1.2 .. 11.6
-over the steps, median 2.4. At 2.5 the prior and J pull about equally at the typical step: J dominates the first,
-noisiest steps (Q_kk ~ 10), the prior the last ones (Q_kk ~ 1.2), where the content is settled and only the pace is
-left to keep. The knob is ``prior_weight`` (`dpa_edge.methods.MDPAOptions`)."""
+At this weight the prior and J pull about equally at the typical step: J dominates the first, noisiest steps, the
+prior the last ones, where the content is settled and only the pace is left to keep (the check that chose it:
+`docs/findings.md`, section 2)."""
 PACE_INIT = "reference"
 """`CalibratedControlEnergyGuidance`'s initial weights: the calibrated weights of the requested profile."""
 

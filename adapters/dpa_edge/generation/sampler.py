@@ -28,10 +28,8 @@ raised cosine (`dpa_guidance.stitching`); ``"copy"`` is EDGE's own and jolts at 
 CPU_MODEL_CALL_SEGMENTS = 128
 """The most segment passes per model call on a CPU, `edge_sampling_preset`'s and the evaluation's default there.
 
-The shipped model's call costs 5-18 % less per segment pass in chunks of at most 128 than in one call of 221 or 444
-(fastest of 8; 13-17 % with two processes at once; benchmarks/bench_edge_model.py --chunks, docs/findings.md, section
-4): its activations stay in a core's cache. A model of EDGE's sizes is compute-bound and indifferent to the chunk
-from about 10 passes up."""
+In chunks of at most this many passes the shipped model's activations stay in a core's cache (`docs/benchmarks.md`);
+a model of EDGE's sizes is compute-bound and indifferent to the chunk."""
 
 __all__ = [
     "CPU_MODEL_CALL_SEGMENTS",

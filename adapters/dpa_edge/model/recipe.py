@@ -44,9 +44,8 @@ class TrainConfig:
         root_velocity: encode the horizontal root as per-frame velocity (translation-free windows,
             `MinMaxNormalizer.root_velocity`); off: EDGE's absolute root positions.
         precondition: EDM preconditioning of the x0 network (`DanceDecoder`'s `sigma_data`, set to the
-            std of the normalised training windows); off (default): EDGE's raw x0 output. Off for the
-            default because after 1250 CPU steps the preconditioned net had not yet learned to cancel the
-            noise it passes through (sampled joint accelerations ~30x the data's, MODEL_CARD.md).
+            std of the normalised training windows); off (default): EDGE's raw x0 output (the model card says
+            why the shipped default is trained without it).
         learning_rate, weight_decay: of the optimizer (EDGE: 4e-4, 0.02).
         optimizer: one of `OPTIMIZERS`.
         adan_betas: Adan's three betas (EDGE: 0.02, 0.08, 0.01); AdamW uses torch's defaults.
