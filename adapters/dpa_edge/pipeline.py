@@ -45,7 +45,14 @@ from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.pretrained import PretrainedModel
 from dpa_edge.model.recipe import TrainConfig
 from dpa_edge.model.representation import MinMaxNormalizer
-from dpa_edge.transition import DEFAULT_STEPS, Transition, UsageError, load_motion_model, sample_transition
+from dpa_edge.transition import (
+    DEFAULT_STEPS,
+    MethodKnobs,
+    Transition,
+    UsageError,
+    load_motion_model,
+    sample_transition,
+)
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import TransitionGuidance
 
@@ -285,9 +292,9 @@ class MotionTransitionPipeline(DiffusionPipeline):
         if timeline is not None:
             timeline = [(self._class_name(name), index) for name, index in timeline]
         progress = not getattr(self, "_progress_bar_config", {}).get("disable", False)
+        knobs = MethodKnobs(guidance_scale, lam, stitching, trust_region)
         return sample_transition(self.motion_model, self.scheduler, source, target, num_segments, guidance,
-                                 num_inference_steps, generator, timeline, continue_from, guidance_scale=guidance_scale,
-                                 lam=lam, stitching=stitching, trust_region=trust_region,
+                                 num_inference_steps, generator, timeline, continue_from, knobs=knobs,
                                  window_segments=window_segments, commit_segments=commit_segments,
                                  progress=progress)  # fmt: skip
 

@@ -42,6 +42,7 @@ from dpa_guidance.timeline import check_timeline_indices
 __all__ = [
     "DEFAULT_SEGMENTS",
     "DEFAULT_STEPS",
+    "MethodKnobs",
     "TRANSITION_METHODS",
     "StreamedRun",
     "Transition",
@@ -75,6 +76,16 @@ def check_method(method: str) -> str:
         return _check_method_name(method)
     except ValueError as error:
         raise UsageError(str(error)) from None
+
+
+@dataclass(frozen=True)
+class MethodKnobs:
+    """The knobs of a named method (`make_guidance`); None keeps the method's default."""
+
+    guidance_scale: float | str | None = None  # CFG weight (or ``"edge_ramp"``); None: `DEFAULT_GUIDANCE_SCALE`
+    lam: float | None = None
+    stitching: str | None = None  # None: `DEFAULT_STITCHING`
+    trust_region: float | None = None
 
 
 @dataclass(frozen=True)
@@ -258,17 +269,16 @@ def generate_transition(
         UsageError: a profile without ``"calibrated"``, ``"calibrated"`` along a timeline of more than two classes,
             a model folder without calibration (the message says how to make one) or a pair it cannot pace.
     """
-    guidance, options = method, dict(guidance_scale=guidance_scale, lam=lam, stitching=stitching,
-                                     trust_region=trust_region)  # fmt: skip
+    guidance, knobs = method, MethodKnobs(guidance_scale, lam, stitching, trust_region)
     if method in PACE_METHODS:
         pace = _calibrated_pace(motion_model, source, target, timeline, profile, guidance_scale)
         guidance = make_guidance(method, guidance_scale, stitching=stitching, lam=lam, pace=pace)
-        options = dict.fromkeys(options)  # the guider holds them
+        knobs = MethodKnobs()  # the guider holds them
     elif profile is not None:
         raise UsageError(f"--profile sets the pace of --method {PACE_METHODS[0]}, not of --method {method}")
     transition = sample_transition(motion_model, edge_scheduler(), source, target, num_segments, guidance,
                                    num_inference_steps, torch.Generator().manual_seed(seed), timeline, continue_from,
-                                   **options, window_segments=window_segments, commit_segments=commit_segments,
+                                   knobs=knobs, window_segments=window_segments, commit_segments=commit_segments,
                                    progress=progress)
     if method in PACE_METHODS:
         shown = DEFAULT_PROFILE if profile is None else profile
@@ -340,10 +350,7 @@ def sample_transition(
     timeline: Sequence[tuple[str, int]] | None = None,
     continue_from: Clip | str | Path | None = None,
     *,
-    guidance_scale: float | str | None = None,
-    lam: float | None = None,
-    stitching: str | None = None,
-    trust_region: float | None = None,
+    knobs: MethodKnobs = MethodKnobs(),
     window_segments: int | None = None,
     commit_segments: int | None = None,
     progress: bool = True,
@@ -351,7 +358,7 @@ def sample_transition(
     """Sample one transition with EDGE's sampler stepped by `scheduler`: what the CLI and the pipeline both run.
 
     The arguments are `MotionTransitionPipeline.__call__`'s, classes by name; `guidance` is a method name of
-    `METHODS` (built with `guidance_scale`, `lam`, `stitching`, `trust_region`) or a guider used as configured.
+    `METHODS` (built with `knobs`) or a guider used as configured (`knobs` then left unset).
     """
     num_segments = resolve_segments(source, target, timeline, num_segments)
     check_counts(num_segments, num_inference_steps)
@@ -365,7 +372,7 @@ def sample_transition(
         conditions = {"timeline": [(torch.tensor(class_id(motion_model, name)), index)
                                    for name, index in timeline]}  # fmt: skip
         source, target = timeline[0][0], timeline[-1][0]
-    guider, method = _guidance(guidance, guidance_scale, lam, stitching, trust_region)
+    guider, method = _guidance(guidance, knobs)
     model = motion_model.model
     preset = _sampling_preset(motion_model, scheduler)
     sampler = preset.sampler
@@ -409,19 +416,17 @@ def _sampling_preset(motion_model: PretrainedModel, scheduler: SchedulerMixin) -
     return preset
 
 
-def _guidance(guidance: str | TransitionGuidance | None, guidance_scale: float | str | None, lam: float | None,
-              stitching: str | None, trust_region: float | None) -> tuple[TransitionGuidance, str]:
+def _guidance(guidance: str | TransitionGuidance | None, knobs: MethodKnobs) -> tuple[TransitionGuidance, str]:
     """The guider and its method name: built from a method name (`make_guidance`) or given."""
     if guidance is None or isinstance(guidance, str):
         method = "mdpa" if guidance is None else guidance
-        scale = DEFAULT_GUIDANCE_SCALE if guidance_scale is None else guidance_scale
-        return make_guidance(check_method(method), scale, stitching=stitching or DEFAULT_STITCHING, lam=lam,
-                             trust_region=trust_region), method
+        scale = DEFAULT_GUIDANCE_SCALE if knobs.guidance_scale is None else knobs.guidance_scale
+        return make_guidance(check_method(method), scale, stitching=knobs.stitching or DEFAULT_STITCHING,
+                             lam=knobs.lam, trust_region=knobs.trust_region), method
     if not isinstance(guidance, TransitionGuidance):
         raise TypeError(f"`guidance` must be a method name (one of {', '.join(METHODS)}) or a guider "
                         f"(ControlEnergyGuidance, ScheduleGuidance), got {type(guidance).__name__}")
-    given = [name for name, value in (("guidance_scale", guidance_scale), ("lam", lam), ("stitching", stitching),
-                                      ("trust_region", trust_region)) if value is not None]  # fmt: skip
+    given = [name for name, value in vars(knobs).items() if value is not None]
     if given:
         raise UsageError(f"{', '.join(given)} configure a named method: set them on the guider itself")
     return guidance, _method_name(guidance)
