@@ -477,7 +477,7 @@ class ControlEnergyGuidance(TransitionGuidance):
     output). Advanced: the rest, below (docs/method.md, "The knobs").
 
     Args:
-        guidance_scale: CFG weight ``s`` (EDGE uses 2) or ``"edge_ramp"`` (EDGE's long-form ramp).
+        guidance_scale: CFG weight ``s``, or the name of a per-step scale (`register_guidance_scale`).
         lam: weight of the overlap cost.
         energy_weight: weight of the control energy.
         energy_weighting: ``c_t`` of the energy: ``"none"``, ``"ddim"`` (default; squared DDIM-mean

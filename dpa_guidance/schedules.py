@@ -22,8 +22,10 @@ import torch
 Schedule = Callable[[torch.Tensor], torch.Tensor]
 
 SIGMOID_STEEPNESS = 10.0
-EDGE_GUIDANCE_SCALE = 2.0  # EDGE's guidance_weight
-GUIDANCE_SCALE_SCHEDULES = ("edge_ramp",)
+GuidanceScaleSchedule = Callable[[int, int], float]
+"""A per-step guidance scale ``s(step, num_steps)``."""
+GUIDANCE_SCALE_SCHEDULES: dict[str, GuidanceScaleSchedule] = {}
+"""The named per-step guidance scales, registered by the adapters (`register_guidance_scale`)."""
 CALIBRATED_SCHEDULE = "calibrated"
 """The schedule of a requested pace (:mod:`dpa_guidance.pace`): it needs a calibration, so it has no entry in
 `SCHEDULES`; :func:`dpa_guidance.pace.calibrated_schedule` builds it."""
@@ -167,12 +169,19 @@ def apply_schedule(schedule: str | Schedule, u: torch.Tensor) -> torch.Tensor:
     return w
 
 
+def register_guidance_scale(name: str, schedule: GuidanceScaleSchedule) -> None:
+    """Name a per-step guidance scale, so that configurations hold it as its name (JSON-serialisable)."""
+    if not isinstance(name, str) or not callable(schedule):
+        raise TypeError(f"register a guidance scale with a name and a callable, got {name!r}, {schedule!r}")
+    GUIDANCE_SCALE_SCHEDULES[name] = schedule
+
+
 def check_guidance_scale(guidance_scale: float | str) -> float | str:
     """Validate a constant guidance scale or a named per-step schedule."""
     if isinstance(guidance_scale, str):
         if guidance_scale not in GUIDANCE_SCALE_SCHEDULES:
-            raise ValueError(f"`guidance_scale` must be a number or one of {GUIDANCE_SCALE_SCHEDULES}, "
-                             f"got {guidance_scale!r}.")
+            raise ValueError(f"`guidance_scale` must be a number or one of {tuple(GUIDANCE_SCALE_SCHEDULES)} "
+                             f"(`register_guidance_scale` names more), got {guidance_scale!r}.")
         return guidance_scale
     if not math.isfinite(float(guidance_scale)):
         raise ValueError(f"`guidance_scale` must be finite, got {guidance_scale}.")
@@ -180,11 +189,7 @@ def check_guidance_scale(guidance_scale: float | str) -> float | str:
 
 
 def guidance_scale_at(guidance_scale: float | str, step: int, num_steps: int) -> float:
-    """The guidance scale of denoising step ``step`` of ``num_steps``.
-
-    ``"edge_ramp"`` is EDGE's long-form ramp ``min(s, 2 s i / (N - 1))`` with EDGE's ``s = 2``.
-    """
-    if guidance_scale == "edge_ramp":
-        s = EDGE_GUIDANCE_SCALE
-        return s if num_steps < 2 else min(s, 2 * s * step / (num_steps - 1))
+    """The guidance scale of denoising step ``step`` of ``num_steps``: a constant, or a registered name's."""
+    if isinstance(guidance_scale, str):
+        return float(GUIDANCE_SCALE_SCHEDULES[check_guidance_scale(guidance_scale)](step, num_steps))
     return float(guidance_scale)

@@ -19,6 +19,7 @@ from dpa_edge.model.representation import (
     sampler_root_channels,
 )
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler
+from dpa_guidance.schedules import guidance_scale_at
 
 TINY = dict(seq_len=16, latent_dim=32, ff_size=64, num_layers=2, num_heads=4, dropout=0.0)
 F = feature_dim(22)
@@ -134,3 +135,10 @@ def test_edge_preset_glue():
     assert projected.root_channels == sampler_root_channels(normalizer)
     estimate = torch.rand(2, 3, 16, F, generator=torch.Generator().manual_seed(1)) * 2 - 1
     torch.testing.assert_close(projected.denoised_fn(estimate), rotation_projection(normalizer)(estimate))
+
+
+def test_edge_ramp_is_edges_guidance_scale_registered_by_name():
+    ramp = [guidance_scale_at("edge_ramp", i, 50) for i in range(50)]
+    assert ramp[0] == 0.0 and ramp[-1] == 2.0 and max(ramp) == 2.0
+    assert ramp[12] == pytest.approx(min(2.0, 4.0 * 12 / 49))
+    assert ControlEnergyGuidance(guidance_scale="edge_ramp").guidance_scale_at(49, 50) == 2.0

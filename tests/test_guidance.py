@@ -13,12 +13,14 @@ from dpa_guidance import (
     sine_schedule,
     step_schedule,
 )
-from dpa_guidance.schedules import SCHEDULES, get_schedule, guidance_scale_at
+from dpa_guidance.schedules import SCHEDULES, get_schedule, guidance_scale_at, register_guidance_scale
+
+register_guidance_scale("half_ramp", lambda step, num_steps: step / max(num_steps - 1, 1))
 
 
 def test_config_round_trip(tmp_path):
     g = ControlEnergyGuidance(lam=3.0, solver="adam", trust_region=None, energy_weighting="kl", warm_start=True,
-                              guidance_scale="edge_ramp", bounds=(0.0, 0.9), stitching="average")
+                              guidance_scale="half_ramp", bounds=(0.0, 0.9), stitching="average")
     g.save_pretrained(tmp_path / "g")
     loaded = ControlEnergyGuidance.from_pretrained(tmp_path / "g")
     public = lambda c: {k: list(v) if isinstance(v, tuple) else v for k, v in c.items() if not k.startswith("_")}  # noqa: E731
@@ -71,11 +73,10 @@ def test_named_schedules_and_guidance_scales():
     assert get_schedule("sine") is sine_schedule
     with pytest.raises(ValueError, match="linear"):
         get_schedule("quadratic")
-    ramp = [guidance_scale_at("edge_ramp", i, 50) for i in range(50)]
-    assert ramp[0] == 0.0 and ramp[-1] == 2.0 and max(ramp) == 2.0
-    assert ramp[12] == pytest.approx(min(2.0, 4.0 * 12 / 49))
+    ramp = [guidance_scale_at("half_ramp", i, 50) for i in range(50)]  # registered above, by name in configs
+    assert ramp[0] == 0.0 and ramp[-1] == 1.0 and ramp[7] == pytest.approx(7 / 49)
     assert guidance_scale_at(3.0, 7, 50) == 3.0
-    with pytest.raises(ValueError, match="edge_ramp"):
+    with pytest.raises(ValueError, match="half_ramp.*register_guidance_scale"):
         ControlEnergyGuidance(guidance_scale="ramp")
     with pytest.raises(ValueError, match="energy_weighting"):
         ControlEnergyGuidance(energy_weighting="snr")

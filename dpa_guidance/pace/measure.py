@@ -40,7 +40,7 @@ def sample_fixed_weights(sampler: LongRangeSampler, weights: Sequence[float], sa
         target: the target condition.
         null: the unconditional condition.
         feature_dim: a frame's feature shape.
-        guidance_scale: the CFG weight s (or ``"edge_ramp"``).
+        guidance_scale: the CFG weight s (or a registered per-step scale's name).
         num_inference_steps: denoising steps.
         eta: DDIM noise (EDGE: 1).
         generator: seeds the initial and the per-step noise.

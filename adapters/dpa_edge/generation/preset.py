@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from diffusers import DDIMScheduler
 
 from dpa_guidance.sampling import LongRangeSampler, ModelFn
+from dpa_guidance.schedules import register_guidance_scale
 from dpa_guidance.stitching import DEFAULT_BLEND_WINDOW
 
 
@@ -21,6 +22,19 @@ class SamplingPreset:
     guidance_scale: float | str
     stitching: str = "copy"  # the guidance's stitching to use with it (`dpa_guidance.stitching`)
     blend_window: str = DEFAULT_BLEND_WINDOW
+
+
+EDGE_GUIDANCE_SCALE = 2.0
+"""EDGE's ``guidance_weight``."""
+
+
+def edge_ramp(step: int, num_steps: int) -> float:
+    """EDGE's long-form guidance scale at step ``i`` of ``N``: ``min(s, 2 s i / (N - 1))`` with EDGE's ``s = 2``."""
+    s = EDGE_GUIDANCE_SCALE
+    return s if num_steps < 2 else min(s, 2 * s * step / (num_steps - 1))
+
+
+register_guidance_scale("edge_ramp", edge_ramp)  # guiders name it ``guidance_scale="edge_ramp"``
 
 
 def edge_scheduler() -> DDIMScheduler:
