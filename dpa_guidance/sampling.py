@@ -79,7 +79,7 @@ def default_commit(window_segments: int) -> int:
     """The commit :meth:`LongRangeSampler.stream` takes by default: ``W - 1``, one segment of look-ahead.
 
     Committing all but the last segment of a window is the fastest a window can stream (each segment costs
-    about ``W / (W - 1)`` segments' denoising; C = 1, the former default, cost W) while every committed segment
+    about ``W / (W - 1)`` segments' denoising; C = 1 costs W) while every committed segment
     is still denoised together with the segment after it, which shares its tail.
     """
     return max(int(window_segments) - 1, 1)
