@@ -101,7 +101,7 @@ def worker(record_prefix: str, train_argv: list[str]) -> int:
     """Run one process of ``dpa-motion train`` and write its peak memory to ``<record_prefix>.rank<R>.json``."""
     import torch
 
-    from dpa_edge.training.train import main as train_main
+    from dpa_edge.training.command import main as train_main
 
     code = 1
     try:

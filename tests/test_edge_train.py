@@ -9,14 +9,15 @@ import torch
 import dpa_edge.training.train as training
 from dpa_edge.data import WindowSet
 from dpa_edge.generation.sampler import sample_classes
+from dpa_edge.model.folder import TRAINING_FILE
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, MODEL_FILES, load_default, load_pretrained
 from dpa_edge.model.rotations import axis_angle_to_matrix
+from dpa_edge.training.command import main
 from dpa_edge.training.train import (
     PRESETS,
     TrainConfig,
     load_checkpoint,
-    main,
     prepare_data,
     preset,
     save_checkpoint,
@@ -126,7 +127,7 @@ def test_init_from_starts_a_new_run_at_an_exported_model(tmp_path, windows):
     base, after = base_model.state_dict(), tuned_model.state_dict()
     change = max((after[k] - base[k]).abs().max().item() for k in base)
     assert 0 < change < 0.1  # two small steps from the exported weights, not a fresh initialisation
-    assert json.loads((tuned.model_dir / training.TRAINING_FILE).read_text())["init_from"] == str(exported)
+    assert json.loads((tuned.model_dir / TRAINING_FILE).read_text())["init_from"] == str(exported)
 
 
 def test_init_from_refuses_another_architecture_other_classes_and_resume(tmp_path, windows):

@@ -354,7 +354,8 @@ def test_held_out_gaps_subsets_of_genres_and_the_humanml3d_index(tmp_path):
 def test_train_options_cover_every_setting_and_say_each_presets_value(own_data, tmp_path, capsys):
     from dataclasses import fields
 
-    from dpa_edge.training.train import TrainConfig, build_parser, config_from_args
+    from dpa_edge.training.command import build_parser, config_from_args
+    from dpa_edge.training.train import TrainConfig
 
     parser = build_parser()
     assert parser.format_usage().startswith("usage: dpa-motion train")

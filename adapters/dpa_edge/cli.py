@@ -1,7 +1,7 @@
 """``dpa-motion``: the command line, argument parsing only; each command calls the library.
 
 Commands: ``classes``, ``transition`` (`dpa_edge.transition`), ``calibrate`` (`dpa_edge.evaluation.calibration`),
-``compare`` (`dpa_edge.evaluation.compare`), ``train`` (`dpa_edge.training.train`), ``demo`` (`dpa_edge.demo`) and
+``compare`` (`dpa_edge.evaluation.compare`), ``train`` (`dpa_edge.training.command`), ``demo`` (`dpa_edge.demo`) and
 ``view`` (`dpa_edge.io.viewer`). A mistake a person can make ends with a one-line message, exit code 2 and no
 output file.
 """
@@ -66,7 +66,7 @@ __all__ = [  # with the library names the command line's users and tests read he
     "write_transition",
 ]
 
-DELEGATED = {"compare": "dpa_edge.evaluation.compare", "train": "dpa_edge.training.train"}
+DELEGATED = {"compare": "dpa_edge.evaluation.compare", "train": "dpa_edge.training.command"}
 """Subcommands whose parser and main live in another module, imported only when used."""
 
 DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}

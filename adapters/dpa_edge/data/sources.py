@@ -49,6 +49,7 @@ from dpa_edge.data.windows import (
     stack_clip_windows,
 )
 from dpa_edge.io.readers import MotionFileError, read_text, reading
+from dpa_edge.model.folder import CLASSES_FILE, TRAINING_FILE
 
 __all__ = [
     "DATASETS",
@@ -67,7 +68,6 @@ __all__ = [
 DATASETS = ("embedded", "aist_amass")
 """The data sets a `DataSpec` names: the shipped clips, or your own AIST++ / AMASS (/ HumanML3D) copies."""
 
-_TRAINING_FILE, _CLASSES_FILE = "training.json", "classes.json"  # a model folder's records (dpa_edge.training.train)
 _LISTED = 5  # sequences named in a message before "... N more"
 
 
@@ -434,7 +434,7 @@ def model_data_spec(model_dir: str | Path, aist_dir: str | None = None, amass_di
         MotionFileError: a ``training.json`` that is not a training record.
         ValueError: an ``aist_amass`` model whose folders are neither recorded nor given.
     """
-    path = Path(model_dir) / _TRAINING_FILE
+    path = Path(model_dir) / TRAINING_FILE
     record = _read_json(path, "the training record of dpa_edge.training.train")
     if not isinstance(record, dict) or not isinstance(record.get("config"), dict):
         raise MotionFileError(path, "a training record is a JSON object with the run's 'config'")
@@ -469,7 +469,7 @@ def load_model_windows(model_dir: str | Path, aist_dir: str | None = None, amass
         as `model_data_spec` and `load_split_windows`; ValueError when the data's classes are not the model's.
     """
     spec = model_data_spec(model_dir, aist_dir, amass_dir, humanml3d_index)
-    classes_path = Path(model_dir) / _CLASSES_FILE
+    classes_path = Path(model_dir) / CLASSES_FILE
     model_classes = _read_json(classes_path, "the class list of a model folder")
     if not (isinstance(model_classes, list) and all(isinstance(c, str) for c in model_classes)):
         raise MotionFileError(classes_path, "a class list is a JSON list of class names")

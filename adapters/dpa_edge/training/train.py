@@ -30,38 +30,32 @@ config.json, the normaliser, ``classes.json``, ``training.json`` with the data's
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import os
-import shutil
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager, nullcontext
 from copy import deepcopy
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import torch
 from diffusers import DDPMScheduler
 from tqdm.auto import tqdm
 
 from dpa_edge.checks import check_choice
-from dpa_edge.data import WindowSet, feature_windows, mirror_windows, rotate_heading
+from dpa_edge.data import WindowSet
 from dpa_edge.data.sources import (
     DataSpec,
     DataSummary,
-    SplitWindows,
     check_trainable,
-    load_split_windows,
     summarize_windows,
 )
-from dpa_edge.model.checkpoint import load_model_with_normalizer, save_model_with_normalizer
-from dpa_edge.model.folder import CLASSES_FILE, TRAINING_FILE
+from dpa_edge.model.checkpoint import load_model_with_normalizer
+from dpa_edge.model.folder import CLASSES_FILE
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.recipe import (  # re-exported: the recipe is training's configuration
     DATASETS,
@@ -73,6 +67,25 @@ from dpa_edge.model.recipe import (  # re-exported: the recipe is training's con
     steps_per_epoch,
 )
 from dpa_edge.model.representation import MinMaxNormalizer
+from dpa_edge.training.checkpoints import (
+    _CHECKPOINT_FORMAT,
+    _normalizer_from_state,
+    _normalizer_state,
+    check_resumable,
+    export_model,
+    load_checkpoint,
+    save_checkpoint,
+)
+from dpa_edge.training.data import (
+    _STREAM_DROPOUT,
+    _STREAM_STEP,
+    TrainData,
+    _stream_seed,
+    batch_indices,
+    data_spec,
+    load_training_data,
+    prepare_data,
+)
 from dpa_edge.training.losses import EdgeLosses, edge_loss
 
 __all__ = [
@@ -85,13 +98,10 @@ __all__ = [
     "TrainConfig",
     "TrainData",
     "TrainResult",
-    "add_train_arguments",
-    "build_parser",
     "data_spec",
     "ema_decay_at",
     "load_checkpoint",
     "load_training_data",
-    "main",
     "prepare_data",
     "preset",
     "save_checkpoint",
@@ -105,120 +115,6 @@ LOG_FILE = "train_log.json"
 CURVE_FILE = "loss_curve.png"
 SUMMARY_FILE = "data_summary"  # .txt and .json
 LOSS_TERMS = ("total", "simple", "velocity", "fk", "foot")
-_CHECKPOINT_FORMAT = 1
-# Fields that may change when a run is resumed: how long it runs and how often it reports.
-_RESUMABLE_CHANGES = ("epochs", "max_steps", "checkpoint_every", "log_every")
-_STREAM_EPOCH, _STREAM_STEP, _STREAM_DROPOUT, _STREAM_BALANCED = 1, 2, 3, 4
-
-
-# ------------------------------------------------------------------------------------------------ data
-
-
-@dataclass(frozen=True)
-class TrainData:
-    """Normalised training features with their labels, the normaliser, the class names and each row's clip."""
-
-    features: torch.Tensor
-    labels: torch.Tensor
-    normalizer: MinMaxNormalizer
-    classes: tuple[str, ...]
-    counts: dict[str, int] = field(default_factory=dict)
-    clip_names: tuple[str, ...] = ()
-
-    @property
-    def sigma_data(self) -> float:
-        """The std of the normalised features, for the model's preconditioning."""
-        return float(self.features.std())
-
-
-def data_spec(config: TrainConfig, aist_dir: str | None = None, amass_dir: str | None = None,
-              humanml3d_index: str | None = None, classes: Sequence[str] | None = None) -> DataSpec:
-    """The `DataSpec` of a run: the config's data set, window, stride and seed, with the folders of your data."""
-    return DataSpec(dataset=config.dataset, aist_dir=aist_dir, amass_dir=amass_dir, humanml3d_index=humanml3d_index,
-                    window=config.window, stride=config.stride, seed=config.seed,
-                    classes=None if classes is None else tuple(classes))  # fmt: skip
-
-
-def load_training_data(spec: DataSpec, report: Callable[[str], None] | None = print) -> SplitWindows:
-    """Both splits of `spec`, their summary printed through `report`; refused if a class has no training window.
-
-    The summary (`DataSummary.table`) is reported before the refusal, so the table shows which class is empty;
-    then each warning (`DataSummary.warnings`) as a ``warning:`` line.
-    """
-    say = report or (lambda line: None)
-    split = load_split_windows(spec, progress=say)
-    say(split.summary.table())
-    check_trainable(split.summary)
-    for warning in split.summary.warnings():
-        say(f"warning: {warning}")
-    return split
-
-
-def augment(windows: WindowSet, config: TrainConfig) -> WindowSet:
-    """The windows plus their mirror images (`mirror`) and `heading_copies` randomly turned copies."""
-    parts = [windows] + ([mirror_windows(windows)] if config.mirror else [])
-    generator = torch.Generator().manual_seed(config.seed)
-    base = list(parts)
-    for _ in range(config.heading_copies):
-        for part in base:
-            angles = (torch.rand(len(part), generator=generator, dtype=torch.float64) * 2 * math.pi).float()
-            parts.append(rotate_heading(part, angles))
-    return WindowSet(
-        torch.cat([p.local_rotations for p in parts]), torch.cat([p.root_positions for p in parts]),
-        torch.cat([p.labels for p in parts]), windows.classes, sum((p.clip_names for p in parts), ()),
-    )
-
-
-def prepare_data(windows: WindowSet, config: TrainConfig, normalizer: MinMaxNormalizer | None = None) -> TrainData:
-    """Augment, featurise and normalise training windows; the normaliser is fit on them unless given."""
-    if windows.local_rotations.shape[1] != config.window:
-        raise ValueError(f"`windows` must have {config.window} frames (the config's window), "
-                         f"got {windows.local_rotations.shape[1]}")
-    if config.num_classes is not None and config.num_classes != len(windows.classes):
-        raise ValueError(f"`num_classes` is {config.num_classes} but the data has {len(windows.classes)} classes "
-                         f"{list(windows.classes)}")
-    if len(windows) == 0:
-        raise ValueError(f"no training windows of {config.window} frames: every sequence is shorter than a window "
-                         "(or there is none)")  # fmt: skip
-    bad = ~(torch.isfinite(windows.local_rotations).flatten(1).all(1) & torch.isfinite(windows.root_positions)
-            .flatten(1).all(1))  # fmt: skip
-    if bad.any():
-        names = sorted({windows.clip_names[i] for i in bad.nonzero().flatten().tolist()} if windows.clip_names else [])
-        raise ValueError(f"{int(bad.sum())} training windows hold NaN or infinite values (clips {names[:8]}"
-                         f"{' ...' if len(names) > 8 else ''})")  # fmt: skip
-    augmented = augment(windows, config)
-    features = feature_windows(augmented).float()
-    if normalizer is None:
-        normalizer = MinMaxNormalizer.fit(features, root_velocity=config.root_velocity)
-    elif normalizer.root_velocity != config.root_velocity:
-        raise ValueError(f"the normaliser's `root_velocity` is {normalizer.root_velocity} but the config's is "
-                         f"{config.root_velocity}")
-    return TrainData(normalizer.normalize(features), augmented.labels.long(), normalizer, tuple(windows.classes),
-                     windows.counts(), tuple(augmented.clip_names))
-
-
-def _stream_seed(seed: int, stream: int, index: int, process: int = 0) -> int:
-    """A distinct 63-bit seed for (run seed, stream, index, process)."""
-    return (((seed * 1_000_003 + stream) * 2**24 + process) * 2**28 + index) % 2**63
-
-
-def batch_indices(step: int, labels: torch.Tensor, config: TrainConfig, process: int = 0,
-                  num_processes: int = 1) -> torch.Tensor:
-    """The share of process `process` of the windows of global batch `step`, seeded by the step.
-
-    Epoch-wise seeded permutations, or with `config.class_balance` a class-balanced draw with replacement.
-    """
-    num_windows = len(labels)
-    size = min(config.batch_size, num_windows)
-    if config.class_balance:
-        weights = 1.0 / torch.bincount(labels)[labels].double()
-        generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_BALANCED, step))
-        return torch.multinomial(weights, size, replacement=True, generator=generator)[process::num_processes]
-    per_epoch = steps_per_epoch(num_windows, config.batch_size)
-    epoch, position = divmod(step, per_epoch)
-    generator = torch.Generator().manual_seed(_stream_seed(config.seed, _STREAM_EPOCH, epoch))
-    order = torch.randperm(num_windows, generator=generator)
-    return order[position * size:(position + 1) * size][process::num_processes]
 
 
 # ------------------------------------------------------------------------------------------------ steps
@@ -273,85 +169,6 @@ def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.O
         return Adan(model.parameters(), lr=config.learning_rate, betas=config.adan_betas,
                     weight_decay=config.weight_decay)
     return torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-
-
-# ------------------------------------------------------------------------------------------------ checkpoints
-
-
-def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write a file through `write(handle)` into a temporary file beside it, then `os.replace` it into place.
-
-    A failure at any point leaves the previous file untouched and removes the temporary file.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(temporary, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-    return path
-
-
-def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
-    """Save the resumable training state atomically (see `write_atomic`)."""
-    return write_atomic(path, lambda handle: torch.save(state, handle))
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load a checkpoint written by `save_checkpoint` (weights-only unpickling) and check its format."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}; drop --resume to start a new run")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a dpa_edge training checkpoint (format {_CHECKPOINT_FORMAT})")
-    return state
-
-
-def _normalizer_state(normalizer: MinMaxNormalizer) -> dict[str, Any]:
-    return {"scale": normalizer.scale, "offset": normalizer.offset, "data_min": normalizer.data_min,
-            "data_max": normalizer.data_max, "feature_range": list(normalizer.feature_range),
-            "clip": normalizer.clip, "root_velocity": normalizer.root_velocity}
-
-
-def _normalizer_from_state(state: dict[str, Any]) -> MinMaxNormalizer:
-    return MinMaxNormalizer(state["scale"], state["offset"], state["data_min"], state["data_max"],
-                            tuple(state["feature_range"]), state["clip"], state.get("root_velocity", False))
-
-
-def check_resumable(saved: TrainConfig, config: TrainConfig) -> None:
-    """Refuse to resume with a config that differs in anything but the run length and reporting."""
-    changed = [f.name for f in fields(TrainConfig)
-               if f.name not in _RESUMABLE_CHANGES and getattr(saved, f.name) != getattr(config, f.name)]
-    if changed:
-        raise ValueError(f"cannot resume: the config differs from the checkpoint's in {changed} "
-                         f"(only {list(_RESUMABLE_CHANGES)} may change)")
-
-
-def export_model(directory: str | Path, model: DanceDecoder, data: TrainData, config: TrainConfig,
-                 metadata: dict[str, Any]) -> Path:
-    """Write the model directory: safetensors + config.json, normaliser, classes.json, training.json.
-
-    The files go into a temporary sibling directory first, which then replaces `directory`.
-    """
-    directory = Path(directory)
-    staging = directory.with_name(f".{directory.name}.{os.getpid()}.tmp")
-    shutil.rmtree(staging, ignore_errors=True)
-    save_model_with_normalizer(model, data.normalizer, staging)
-    (staging / CLASSES_FILE).write_text(json.dumps(list(data.classes), indent=2) + "\n")
-    training = {"config": config.to_dict(), **metadata}
-    (staging / TRAINING_FILE).write_text(json.dumps(training, indent=2) + "\n")
-    old = directory.with_name(f".{directory.name}.{os.getpid()}.old")
-    if directory.exists():
-        os.replace(directory, old)
-    os.replace(staging, directory)
-    shutil.rmtree(old, ignore_errors=True)
-    return directory
 
 
 # ------------------------------------------------------------------------------------------------ the loop
@@ -765,190 +582,3 @@ def plot_losses(history: Sequence[dict[str, float]], path: str | Path) -> Path |
     figure.savefig(path, dpi=100)
     plt.close(figure)
     return path
-
-
-# ------------------------------------------------------------------------------------------------ command line
-
-_FIELD_HELP = {
-    "num_layers": "decoder layers",
-    "latent_dim": "the decoder's width",
-    "num_heads": "attention heads",
-    "ff_size": "feed-forward width",
-    "dropout": "dropout probability",
-    "dataset": "embedded (the shipped clips) or aist_amass (your --aist-dir / --amass-dir; implied by them)",
-    "window": "frames per training window (30 fps)",
-    "stride": "frames between window starts",
-    "num_classes": "the number of classes the data must have, or 'auto': as many as the data has",
-    "mirror": "add every training window's left/right mirror image",
-    "heading_copies": "copies of every window turned by a random heading",
-    "batch_size": "windows per optimizer step, over all processes",
-    "class_balance": "class-balanced batches drawn with replacement; --no-class-balance: epoch permutations",
-    "root_velocity": "the horizontal root as per-frame velocity; --no-root-velocity: EDGE's absolute positions",
-    "precondition": "EDM preconditioning of the x0 network",
-    "learning_rate": "the optimizer's learning rate",
-    "weight_decay": "the optimizer's weight decay",
-    "optimizer": "the optimizer",
-    "adan_betas": "Adan's three betas",
-    "max_grad_norm": "gradient clipping norm (0: no clipping)",
-    "ema_decay": "EMA decay of the weights",
-    "ema_warmup": "EMA warm-up: decay min(ema_decay, (1 + s) / (10 + s)) at step s",
-    "cond_drop_prob": "probability that an item trains the unconditional (null) output",
-    "num_train_timesteps": "diffusion steps of the cosine schedule",
-    "epochs": "passes over the training windows (clears the preset's max_steps unless --max-steps is given too)",
-    "max_steps": "optimizer steps of the run ('none': run --epochs); wins over epochs",
-    "checkpoint_every": "steps between checkpoints",
-    "log_every": "steps averaged into one entry of the loss log",
-    "mixed_precision": "no; bf16 (autocast, CPU or GPU); fp16 (GPU, loss scaling); auto: bf16 or fp16 on a GPU, "
-                       "no on a CPU",
-    "seed": "seeds the weights, the augmentation, the split, the data order and every step",
-}
-"""The help of each `TrainConfig` field's command-line option (``--num-layers`` for ``num_layers``)."""
-
-_ALIASES = {"learning_rate": ("--lr",), "max_steps": ("--steps",)}
-_CHOICES = {"dataset": DATASETS, "optimizer": OPTIMIZERS, "mixed_precision": MIXED_PRECISION}
-
-
-def _optional_int(text: str) -> int | None:
-    """An integer, or ``none`` / ``auto`` for None (take it from elsewhere: the data, the other run length)."""
-    if text.lower() in ("none", "auto"):
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer or 'auto' / 'none', got {text!r}") from None
-
-
-def _shown(value: Any, name: str) -> str:
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if value is None:
-        return "auto" if name == "num_classes" else "none"
-    if isinstance(value, tuple):
-        return " ".join(f"{v:g}" for v in value)
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def _preset_values(name: str) -> str:
-    return "presets: " + ", ".join(f"{label} {_shown(getattr(config, name), name)}"
-                                   for label, config in sorted(PRESETS.items()))
-
-
-def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """One option per `TrainConfig` field (``--num-layers``, ...); an option not given is absent from the namespace.
-
-    The help of each shows every preset's value, so it is true whichever preset a run starts from.
-    """
-    group = parser.add_argument_group("settings (each overrides the --config preset's value, shown in brackets)")
-    for spec in fields(TrainConfig):
-        name = spec.name
-        flags = (f"--{name.replace('_', '-')}", *_ALIASES.get(name, ()))
-        common = {"dest": name, "default": argparse.SUPPRESS, "help": f"{_FIELD_HELP[name]} [{_preset_values(name)}]"}
-        kind = str(spec.type)
-        if kind == "bool":
-            group.add_argument(*flags, action=argparse.BooleanOptionalAction, **common)
-        elif name in _CHOICES:
-            group.add_argument(*flags, choices=_CHOICES[name], **common)
-        elif kind.startswith("tuple"):
-            group.add_argument(*flags, type=float, nargs=3, metavar=("B1", "B2", "B3"), **common)
-        elif kind == "int | None":
-            group.add_argument(*flags, type=_optional_int, metavar="N", **common)
-        else:
-            group.add_argument(*flags, type={"int": int, "float": float}[kind], **common)
-
-
-def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the training options to `parser`: the run's, the data's and one per `TrainConfig` field."""
-    presets = "default (1.8 M parameters, the embedded clips, CPU-sized) or paper (EDGE's sizes, your AIST++ / AMASS)"
-    parser.add_argument("--config", default="default", help=f"a preset: {presets} (default: %(default)s)")
-    parser.add_argument("--config-file", help="a TrainConfig JSON file instead of a preset")
-    parser.add_argument("--out", required=True, help="output directory (checkpoint, model, log, loss curve, "
-                                                     "data summary)")  # fmt: skip
-    parser.add_argument("--max-minutes", type=float, help="stop after this many minutes, saving everything")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    parser.add_argument("--init-from", metavar="MODEL_DIR",
-                        help="fine-tune an exported model folder (same architecture; fresh optimizer and step count)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar (the data summary is still printed)")
-    parser.add_argument("--threads", type=int, help="torch CPU threads (torch.set_num_threads)")
-    data = parser.add_argument_group("your own data (dataset aist_amass)")
-    data.add_argument("--aist-dir", metavar="DIR", help="AIST++'s motions/ folder (*.pkl named by genre: gBR_..., "
-                                                        "each genre a class)")  # fmt: skip
-    data.add_argument("--amass-dir", metavar="DIR", help="an AMASS folder, searched recursively for *_poses.npz / "
-                                                         "*_stageii.npz (the class everyday); shape files are "
-                                                         "skipped")  # fmt: skip
-    data.add_argument("--humanml3d-index", metavar="CSV", help="HumanML3D's index.csv: train on its AMASS "
-                                                               "subsequences (of --amass-dir) instead of whole files")
-    data.add_argument("--classes", type=lambda text: tuple(c.strip() for c in text.split(",") if c.strip()),
-                      metavar="A,B,...", help="train on these classes of the data only (default: all it has)")
-    add_config_arguments(parser)
-    return parser
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The ``dpa-motion train`` argument parser (also ``python -m dpa_edge.train`` and ``accelerate launch``)."""
-    description = ("Train a class-conditioned EDGE DanceDecoder with EDGE's recipe on the embedded clips or on your "
-                   "own AIST++ / AMASS / HumanML3D data.")
-    parser = argparse.ArgumentParser(prog="dpa-motion train", description=description,
-                                     epilog="Several GPUs: accelerate launch --num_processes N -m dpa_edge.train "
-                                            "OPTIONS; several CPU processes: torchrun --nproc_per_node N -m "
-                                            "dpa_edge.training.train OPTIONS (the same options).")  # fmt: skip
-    return add_train_arguments(parser)
-
-
-def config_from_args(args: argparse.Namespace, report: Callable[[str], None] | None = None) -> TrainConfig:
-    """The preset or config file of `args` with its command-line settings applied.
-
-    ``--epochs`` alone clears the preset's ``max_steps`` (so the epochs count); data folders given with the
-    embedded data set of a preset switch it to ``aist_amass`` (a note goes to `report`); an explicit
-    ``--dataset embedded`` with data folders is refused.
-    """
-    config = TrainConfig.from_json(args.config_file) if args.config_file else preset(args.config)
-    changes = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if hasattr(args, f.name)}
-    if changes.get("epochs") is not None and "max_steps" not in changes:
-        changes["max_steps"] = None
-    folders = [f"--{n.replace('_', '-')}" for n in ("aist_dir", "amass_dir", "humanml3d_index")
-               if getattr(args, n, None) is not None]  # fmt: skip
-    if folders and changes.get("dataset", config.dataset) == "embedded":
-        if changes.get("dataset") == "embedded":
-            raise ValueError(f"--dataset embedded reads no folders, but {' and '.join(folders)} were given: drop "
-                             "--dataset (or say --dataset aist_amass) to train on your data")  # fmt: skip
-        changes["dataset"] = "aist_amass"
-        if report is not None:
-            report(f"note: {' and '.join(folders)} given: dataset aist_amass (the preset's window {config.window} "
-                   f"and stride {config.stride} kept; --config paper has the paper's 150 and 15)")  # fmt: skip
-    return replace(config, **changes)
-
-
-def run_from_args(args: argparse.Namespace, command: str | None = None) -> int:
-    """Train as the parsed `args` say; print the outcome; return the exit status (2: bad input, 1: diverged)."""
-    prog = "dpa-motion train"
-    try:
-        config = config_from_args(args, report=print)
-        if args.threads is not None:
-            torch.set_num_threads(args.threads)
-        result = train(config, args.out, resume=args.resume, init_from=args.init_from,
-                       max_minutes=args.max_minutes, quiet=args.quiet, aist_dir=args.aist_dir,
-                       amass_dir=args.amass_dir, humanml3d_index=args.humanml3d_index, classes=args.classes,
-                       command=command)  # fmt: skip
-    except NonFiniteLossError as error:
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return 1
-    except (ValueError, OSError) as error:
-        print(f"{prog}: error: {error}", file=sys.stderr)
-        return 2
-    if int(os.environ.get("RANK", "0")) != 0:  # one outcome for a run of several processes
-        return 0
-    losses = ", ".join(f"{k} {v:.4f}" for k, v in result.final_losses.items())
-    print(f"{result.stop_reason} at step {result.step} after {result.elapsed_s / 60:.1f} min; {losses}")
-    print(f"model: {result.model_dir}; log: {result.log_path}")
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``dpa-motion train`` (and of ``python -m dpa_edge.train`` / ``accelerate launch -m``)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
-    return run_from_args(args, command="dpa-motion train " + " ".join(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
