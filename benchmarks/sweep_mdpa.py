@@ -12,7 +12,7 @@ mean of FID_k and FID_m relative to the best heuristic on each (Linear, Sigmoid,
 writes ``benchmarks/results/sweep_mdpa{,_crossfade}.{json,md}`` (the other stitchings and guidance scales:
 ``benchmarks/diagnostics/results/sweep_mdpa_{average,g<scale>}.*``) (``torchrun
 --nproc_per_node P benchmarks/sweep_mdpa.py ...`` shards the generation over P CPU processes). The
-classifier is the shipped one (`dpa_edge.evaluation.classifier.DEFAULT_CLASSIFIER_DIR`) unless ``--classifier DIR``.
+classifier is the shipped one (`dpa_edge.evaluation.instruments.DEFAULT_CLASSIFIER_DIR`) unless ``--classifier DIR``.
 """
 
 from __future__ import annotations

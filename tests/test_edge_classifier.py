@@ -11,11 +11,10 @@ from dpa_edge.evaluation.classifier import (
     accuracy,
     canonical_positions,
     motion_positions,
-    sequence_probabilities,
-    target_probability,
     train_classifier,
     window_positions,
 )
+from dpa_edge.evaluation.curves import sequence_probabilities, target_probability
 from dpa_edge.model.representation import motion_to_features
 from dpa_edge.model.rotations import axis_angle_to_matrix
 

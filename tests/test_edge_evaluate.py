@@ -11,8 +11,10 @@ from edge_helpers import tiny_compare_inputs
 
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.evaluation import compare as evaluate
-from dpa_edge.evaluation.classifier import MotionClassifier, held_out_accuracy, rise_length, transition_metrics
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.curves import rise_length, transition_metrics
 from dpa_edge.evaluation.generate import make_sampler
+from dpa_edge.evaluation.instruments import held_out_accuracy
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.representation import MinMaxNormalizer, motion_to_features
 from dpa_edge.model.rotations import axis_angle_to_matrix
@@ -438,7 +440,7 @@ def test_the_command_line_defaults_to_the_shipped_classifiers():
 
 
 def test_a_models_own_classifier_is_cached_with_its_accuracy_and_reused_for_the_same_data(tmp_path):
-    from dpa_edge.evaluation.classifier import CLASSIFIER_RECORD, cache_folders, cached_classifier
+    from dpa_edge.evaluation.instruments import CLASSIFIER_RECORD, cache_folders, cached_classifier
 
     train, test = toy_windows(), toy_windows(per_class=4)
     folder, fine_folder = cache_folders(tmp_path / "model", 4)

@@ -17,7 +17,8 @@ recall is 0.34 on both, so a martial segment read as martial is a strong signal)
 import pytest
 import torch
 
-from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.instruments import DEFAULT_CLASSIFIER_DIR
 from dpa_edge.generation.sampler import edge_sampling_preset, null_condition
 from dpa_edge.model.pretrained import load_default
 from dpa_edge.model.representation import features_to_positions, sampler_root_channels

@@ -17,7 +17,7 @@ import torch
 from dpa_edge import cli
 from dpa_edge.data import sources
 from dpa_edge.data.sources import DataSpec, load_model_windows, load_split_windows
-from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR
+from dpa_edge.evaluation.instruments import DEFAULT_CLASSIFIER_DIR
 from dpa_edge.training.train import load_training_data
 
 TINY_PAPER = ["--config", "paper", "--num-layers", "1", "--latent-dim", "32", "--num-heads", "2", "--ff-size", "64",

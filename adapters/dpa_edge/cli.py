@@ -17,8 +17,8 @@ from pathlib import Path
 
 from dpa_edge.demo import run_demo
 from dpa_edge.evaluation.calibration import DEFAULT_GRID, DEFAULT_SAMPLES, calibrate_model, calibration_path
-from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, load_classifier
 from dpa_edge.evaluation.inputs import model_instrument
+from dpa_edge.evaluation.instruments import DEFAULT_CLASSIFIER_DIR, load_classifier
 from dpa_edge.generation.continuation import CLIP_EXTENSIONS, read_clip
 from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.generation.methods import check_method as _check_method_name

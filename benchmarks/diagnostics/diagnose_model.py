@@ -16,7 +16,8 @@ import torch
 
 from dpa_edge import edge_scheduler
 from dpa_edge.data.windows import embedded_windows, feature_windows
-from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.instruments import DEFAULT_CLASSIFIER_DIR
 from dpa_edge.generation.sampler import make_model_fn, sample_classes
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, load_pretrained
 from dpa_edge.model.representation import FPS, features_to_positions

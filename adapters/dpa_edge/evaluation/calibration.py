@@ -7,7 +7,7 @@ transition`` samples (EDGE's DDIM, 50 steps, eta 1, eps re-derived from the clip
 batched call per pair without overlap (`dpa_guidance.pace.measure_response`). The instrument is the full-window
 transition classifier shipped beside the default model (`DEFAULT_CLASSIFIER_DIR`, 30-frame
 windows: one window per segment); the pace is scored later by the separately trained fine one
-(`dpa_edge.evaluation.classifier.DEFAULT_FINE_CLASSIFIER_DIR`, 10-frame windows), so calibration and scoring differ.
+(`dpa_edge.evaluation.instruments.DEFAULT_FINE_CLASSIFIER_DIR`, 10-frame windows), so calibration and scoring differ.
 
 The file is ``calibration.json`` in the model folder (`CALIBRATION_FILE`, `dpa_guidance.pace.Calibration`'s JSON):
 the grid, each pair's means and standard errors, and in ``metadata`` the instrument (its folder, window and
@@ -27,7 +27,8 @@ from typing import Any
 
 import torch
 
-from dpa_edge.evaluation.classifier import DEFAULT_CLASSIFIER_DIR, MotionClassifier, load_classifier
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.instruments import DEFAULT_CLASSIFIER_DIR, load_classifier
 from dpa_edge.generation.preset import edge_scheduler
 from dpa_edge.generation.sampler import make_model_fn, null_condition
 from dpa_edge.model.folder import CALIBRATION_FILE, DEFAULT_MODEL_DIR, WEIGHTS_FILE

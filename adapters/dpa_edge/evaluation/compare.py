@@ -45,13 +45,7 @@ import torch
 
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.evaluation import metrics
-from dpa_edge.evaluation.classifier import (  # re-exported: the benchmarks and tests read them here
-    DEFAULT_CLASSIFIER_DIR,
-    DEFAULT_FINE_CLASSIFIER_DIR,
-    MotionClassifier,
-    classifier_folders,
-    load_classifier,
-)
+from dpa_edge.evaluation.classifier import MotionClassifier  # re-exported: the benchmarks and tests read them here
 from dpa_edge.evaluation.config import FRAME_TIMES, METHODS, CompareConfig
 from dpa_edge.evaluation.generate import Generation, check_inputs, generate, in_turns, make_sampler, process_state
 from dpa_edge.evaluation.inputs import (
@@ -62,6 +56,12 @@ from dpa_edge.evaluation.inputs import (
     inputs_record,
     model_instrument,
     prepare,
+)
+from dpa_edge.evaluation.instruments import (
+    DEFAULT_CLASSIFIER_DIR,
+    DEFAULT_FINE_CLASSIFIER_DIR,
+    classifier_folders,
+    load_classifier,
 )
 from dpa_edge.evaluation.protocol import (  # re-exported: the benchmarks and tests read them from here
     continuation_clips,

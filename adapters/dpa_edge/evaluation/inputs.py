@@ -21,18 +21,18 @@ from typing import TYPE_CHECKING
 
 from dpa_edge.data.sources import SplitWindows, load_model_windows
 from dpa_edge.data.windows import WindowSet, cut_windows
-from dpa_edge.evaluation.classifier import (
+from dpa_edge.evaluation.classifier import MotionClassifier
+from dpa_edge.evaluation.generate import process_state
+from dpa_edge.evaluation.instruments import (
     DEFAULT_CLASSIFIER_DIR,
     DEFAULT_FINE_CLASSIFIER_DIR,
     DEFAULT_FINE_FRAMES,
     NO_FINE,
-    MotionClassifier,
     cached_classifier,
     classifier_folders,
     held_out_accuracy,
     load_classifier,
 )
-from dpa_edge.evaluation.generate import process_state
 from dpa_edge.evaluation.protocol import transition_pairs
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR, PretrainedModel
 
@@ -138,7 +138,7 @@ def prepare(args: argparse.Namespace, config: CompareConfig, loaded: PretrainedM
     its ``training.json`` records, or ``--aist-dir`` / ``--amass-dir`` / ``--humanml3d-index``). The transition
     instruments: ``--classifier`` / ``--fine-classifier`` folders, else the shipped ones when they fit the model,
     else classifiers trained on the model's training split and cached in the model folder
-    (`dpa_edge.evaluation.classifier.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
+    (`instruments.cache_folders`, `cached_classifier`: reused while the data is the same; the shipped
     model's folder is never written).
 
     Raises:

@@ -53,13 +53,7 @@ import torch
 
 from dpa_edge.evaluation import metrics
 from dpa_edge.evaluation.calibration import calibration_path, load_calibration
-from dpa_edge.evaluation.classifier import (
-    NO_FINE,
-    MotionClassifier,
-    rise_length,
-    sequence_probabilities,
-    window_positions,
-)
+from dpa_edge.evaluation.classifier import MotionClassifier, window_positions
 from dpa_edge.evaluation.config import (  # re-exported: the scorecard's choices
     DEFAULT_EXPONENTS,
     PACED_METHODS,
@@ -68,7 +62,9 @@ from dpa_edge.evaluation.config import (  # re-exported: the scorecard's choices
     check_exponents,
     check_paces,
 )
+from dpa_edge.evaluation.curves import rise_length, sequence_probabilities
 from dpa_edge.evaluation.generate import Generation, generate, process_state
+from dpa_edge.evaluation.instruments import NO_FINE
 from dpa_edge.evaluation.protocol import ground_truth_draws, transition_pairs
 from dpa_edge.evaluation.scoring import record_clips, score_method, window_features
 from dpa_edge.generation.methods import MDPA_METHODS, SCHEDULE_METHODS, make_guidance
@@ -152,7 +148,7 @@ def pace_estimate(curve: Sequence[float], centres: Sequence[float], num_segments
     Returns:
         ``{"crossing", "rise", "crossing_frame", "rise_frames"}``: the crossing on the pace axis (clipped to [0, 1];
         NaN if the curve never reaches `level`), the 10-90 % rise on it (NaN where the curve rises by less than
-        `dpa_edge.evaluation.classifier.MIN_RISE`), and both in frames.
+        `dpa_edge.evaluation.curves.MIN_RISE`), and both in frames.
     """
     curve, centres = np.asarray(curve, dtype=np.float64), np.asarray(centres, dtype=np.float64)
     if curve.ndim != 1 or curve.shape != centres.shape or len(curve) < 2:

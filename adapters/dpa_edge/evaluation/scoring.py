@@ -26,14 +26,8 @@ import torch
 
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.evaluation import metrics
-from dpa_edge.evaluation.classifier import (
-    MIN_RISE,
-    RISE_LEVELS,
-    MotionClassifier,
-    sequence_probabilities,
-    transition_metrics,
-    window_positions,
-)
+from dpa_edge.evaluation.classifier import MotionClassifier, window_positions
+from dpa_edge.evaluation.curves import MIN_RISE, RISE_LEVELS, sequence_probabilities, transition_metrics
 from dpa_edge.evaluation.generate import process_state
 from dpa_edge.evaluation.protocol import (
     GRADUAL_FRACTION,
