@@ -23,7 +23,7 @@ from dpa_edge.generation.continuation import CLIP_EXTENSIONS, read_clip
 from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.generation.methods import check_method as _check_method_name
 from dpa_edge.generation.sampler import DEFAULT_STITCHING
-from dpa_edge.generation.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
+from dpa_edge.generation.waypoints import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_edge.io.export import SUPPORTED_EXTENSIONS, check_extension, mp4_available
 from dpa_edge.io.save import write_transition
 from dpa_edge.io.viewer import write_viewer

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dpa_edge.generation.timelines import split_timeline
+from dpa_edge.generation.waypoints import split_timeline
 
 __all__ = ["MODEL_HELP", "QUIET_HELP", "SEED_HELP", "add_data_options", "add_model_option", "add_quiet_option",
            "add_seed_option", "parse_timeline_arg"]

@@ -27,7 +27,7 @@ from dpa_edge.generation.methods import DEFAULT_GUIDANCE_SCALE, METHODS, PACE_ME
 from dpa_edge.generation.methods import check_method as _check_method_name
 from dpa_edge.generation.preset import SamplingPreset, edge_scheduler
 from dpa_edge.generation.sampler import DEFAULT_STITCHING, edge_sampling_preset, null_condition
-from dpa_edge.generation.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
+from dpa_edge.generation.waypoints import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_edge.model.assembly import AssembledMotion, assemble_motion
 from dpa_edge.model.pretrained import PretrainedModel, load_motion_model
 from dpa_edge.model.representation import num_joints_from_features
@@ -176,7 +176,7 @@ class Transition:
 
 
 def timeline_arg(text: str, num_segments: int | None = None) -> list[tuple[str, int]]:
-    """``--timeline`` as waypoints (`dpa_edge.generation.timelines.parse_timeline`); a UsageError if it is malformed.
+    """``--timeline`` as waypoints (`dpa_edge.generation.waypoints.parse_timeline`); a UsageError if it is malformed.
 
     ``CLASS,CLASS,...`` is spaced over `num_segments` (``--segments``; None: `DEFAULT_SEGMENTS`).
 

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.generation.timelines import spaced_segments
+from dpa_edge.generation.waypoints import spaced_segments
 from dpa_guidance.timeline import check_timeline_indices
 
 __all__ = [
@@ -92,7 +92,7 @@ def timeline_waypoints(names: Sequence[str], num_segments: int, segments: Sequen
         names: the classes in order (repeats allowed, e.g. a return to the source).
         num_segments: K.
         segments: the waypoint segments (0 first, K - 1 last, strictly increasing); default
-            ``round_half_up(j (K - 1) / (J - 1))`` (`dpa_edge.generation.timelines.spaced_segments`).
+            ``round_half_up(j (K - 1) / (J - 1))`` (`dpa_edge.generation.waypoints.spaced_segments`).
         classes: the model's class names; given, unknown names are refused (listing them).
 
     Raises:

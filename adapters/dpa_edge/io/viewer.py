@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from dpa_edge.generation.methods import METHOD_TITLES
-from dpa_edge.generation.timelines import parse_timeline
+from dpa_edge.generation.waypoints import parse_timeline
 from dpa_edge.io.export import atomic_output
 from dpa_edge.model.representation import FPS
 from dpa_edge.model.skeleton import skeleton_for_joints

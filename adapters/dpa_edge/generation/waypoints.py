@@ -3,7 +3,7 @@
 Two forms, one per timeline: ``CLASS,CLASS,...`` (the waypoints evenly spaced over the K segments,
 `spaced_segments`) or ``CLASS:SEGMENT,...`` (each class at its segment). `split_timeline` reads the syntax only;
 what a command requires of the classes and segments (the model's class names, 0 = s_0 < s_1 < ... < K, how many
-waypoints) it checks itself (`dpa_edge.cli.resolve_segments`, `dpa_edge.evaluation.protocol.timeline_waypoints`).
+waypoints) it checks itself (`dpa_edge.transition.resolve_segments`, `dpa_edge.evaluation.protocol.timeline_waypoints`).
 """
 
 from __future__ import annotations
