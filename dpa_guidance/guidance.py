@@ -76,7 +76,7 @@ from .energy import (
     step_energy_scale,
 )
 from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
-from .solvers import initial_weights, solve_adam, solve_exact
+from .solvers import initial_weights, order_pairs, solve_adam, solve_exact
 from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, stitch_overlaps
 from .timeline import resolve_positions, segment_positions
 
@@ -85,6 +85,7 @@ if TYPE_CHECKING:
 
 SOLVERS = ("exact", "adam")
 INITS = ("ramp", "constant", "uniform")
+ORDERS = ("none", "increasing")
 DEFAULT_ENERGY_WEIGHTING = "ddim"
 CUSTOM_SCHEDULE_PREFIX = "custom:"
 TESTED_DIFFUSERS = "diffusers>=0.42,<0.43"
@@ -506,6 +507,10 @@ class ControlEnergyGuidance(TransitionGuidance):
         junction_weight: weight of the junction cost (consecutive segments' x0 move alike across their overlap;
             :class:`MixingProblem`); 0: none.
         junction_order: 1 (velocity) or 2 (velocity and acceleration) in the junction cost.
+        order: ``"none"`` (default) or ``"increasing"``: the weights never fall along the sequence,
+            ``w_k <= w_{k+1}`` within each interval between waypoints (the paper's progressive transformation),
+            so the motion never turns back toward the source; solved exactly (``solver="exact"``, ``init``
+            ``"ramp"`` or ``"constant"``).
     """
 
     @register_to_config
@@ -534,11 +539,16 @@ class ControlEnergyGuidance(TransitionGuidance):
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,
+        order: str = "none",
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
                          mixing, stitching, blend_window, junction_weight, junction_order)
         _check_choice("solver", solver, SOLVERS)
         _check_choice("init", init, INITS)
+        _check_choice("order", order, ORDERS)
+        if order == "increasing" and (solver != "exact" or init == "uniform"):
+            raise ValueError(f"`order='increasing'` is solved by `solver='exact'` from an ordered start (`init` "
+                             f"'ramp' or 'constant'), got solver={solver!r}, init={init!r}.")
         get_schedule(reference_schedule)
         _check_nonnegative(prior_weight=prior_weight)
         if pin_weight is not None:
@@ -586,7 +596,11 @@ class ControlEnergyGuidance(TransitionGuidance):
             return initial_weights(problem, init, tuple(self.config.bounds)), {"optimised": False}
         bounds = tuple(self.config.bounds)
         if self.config.solver == "exact":
-            w, info = solve_exact(problem, bounds, self.config.trust_region, init, return_info=True)
+            increasing = None
+            if self.config.order == "increasing":
+                increasing = order_pairs(resolve_positions(problem.pins, problem.num_segments, positions))
+            w, info = solve_exact(problem, bounds, self.config.trust_region, init, return_info=True,
+                                  increasing=increasing)
         else:
             w, info = solve_adam(problem, bounds, self.config.adam_steps, self.config.adam_lr, init,
                                  return_info=True)

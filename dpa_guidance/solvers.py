@@ -183,6 +183,7 @@ def solve_exact(
     trust_region: float | None = 0.2,
     init: torch.Tensor | None = None,
     return_info: bool = False,
+    increasing: torch.Tensor | None = None,
 ):
     """The exact minimiser of J over the box intersected with the trust region around ``init``.
 
@@ -193,6 +194,9 @@ def solve_exact(
             steps of lr 0.01); ``None`` gives the global minimiser over the box.
         init: start and trust-region centre, (K,) or (B, K); default the linear ramp.
         return_info: also return solver diagnostics (host tensors).
+        increasing: (K - 1,) bool, the consecutive pairs held in order, ``w_k <= w_{k+1}`` (the paper's
+            progressive transformation; :func:`order_pairs` gives a layout's). ``init`` must respect it.
+            The problem then leaves the box and is solved by :func:`ordered_qp`, exactly still.
 
     Returns:
         w (B, K) in the problem's dtype on its device (and a dict of diagnostics if ``return_info``).
@@ -217,11 +221,49 @@ def solve_exact(
     diag, off, q, _ = problem._host_system
     w, iterations, residual = _box_qp_tridiagonal(diag, off, q, lower, upper, w0)
     info = {"iterations": torch.as_tensor(iterations), "kkt_residual": torch.as_tensor(residual)}
+    if increasing is not None:
+        # the box's minimiser is the ordered one wherever it is in order already; the rest are solved again
+        pairs = _check_increasing(increasing, w0.shape[1])
+        again = np.flatnonzero((np.diff(w, axis=1)[:, pairs] < 0).any(-1))
+        if len(again):
+            w[again], more = ordered_qp(_dense_tridiagonal(diag[again], off[again]), q[again], lower[again],
+                                        upper[again], w0[again], pairs)
+            iterations[again] += more
+            info["iterations"] = torch.as_tensor(iterations)
+        info["order_active"] = torch.as_tensor(np.isin(np.arange(len(w)), again))
     if trust_region is not None:
         at_edge = ((w <= lower) & (lower > lo)) | ((w >= upper) & (upper < hi))
         info["trust_region_active"] = torch.as_tensor((at_edge & ~hard).sum(-1))
     w = _to_device(torch.from_numpy(w).to(problem.p0.dtype), problem.p0.device)
     return (w, info) if return_info else w
+
+
+def order_pairs(positions: torch.Tensor) -> torch.Tensor:
+    """(K - 1,) bool: the consecutive pairs a progressive transition keeps in order, where the positions rise.
+
+    ``positions`` are the layout's (:func:`~dpa_guidance.timeline.segment_positions`): along a timeline each new
+    interval starts afresh at its waypoint.
+    """
+    positions = torch.as_tensor(positions)
+    return positions[1:] > positions[:-1]
+
+
+def _check_increasing(increasing, num_segments: int) -> np.ndarray:
+    mask = np.asarray(torch.as_tensor(increasing).detach().cpu(), dtype=bool)
+    if mask.shape != (num_segments - 1,):
+        raise ValueError(f"`increasing` must be ({num_segments - 1},) bool (one per consecutive pair of segments), "
+                         f"got shape {mask.shape}.")
+    return mask
+
+
+def _dense_tridiagonal(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """(B, n, n) from a tridiagonal's diagonal (B, n) and off-diagonal (B, n - 1)."""
+    B, n = diag.shape
+    Q = np.zeros((B, n, n))
+    Q[:, np.arange(n), np.arange(n)] = diag
+    Q[:, np.arange(n - 1), np.arange(1, n)] = off
+    Q[:, np.arange(1, n), np.arange(n - 1)] = off
+    return Q
 
 
 ADAM_BETAS = (0.9, 0.999)
@@ -270,3 +312,104 @@ def _adam(diag, off, q, w0, hard, bounds, steps: int, lr: float):
         w = np.clip(w - lr / (1 - beta1**step) * m / denom, lo, hi)
         w[:, hard] = w0[:, hard]
     return w
+
+
+# ------------------------------------------------------------------------- the order constraint
+
+
+def ordered_qp(
+    Q: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, x0: np.ndarray, increasing: np.ndarray,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise ``x^T Q x + 2 q^T x`` over the box with ``x_i <= x_{i+1}`` wherever ``increasing[i]``, exactly.
+
+    A primal active-set method (Nocedal & Wright 2006, Algorithm 16.3), one batch element at a time: each
+    iteration solves the equality-constrained problem of its working set (a KKT system of at most 3n rows),
+    steps to the first blocking constraint or drops the constraint of the most negative multiplier. It ends
+    in finitely many iterations at the exact minimiser of the strictly convex problem (a proximal ridge
+    makes a semi-definite Q strictly convex, as in :func:`box_qp`).
+
+    Args:
+        Q: (B, n, n) symmetric positive semi-definite.
+        q: (B, n).
+        lower: (B, n) lower bounds; ``lower == upper`` fixes a coordinate.
+        upper: (B, n) upper bounds.
+        x0: (B, n) feasible start: inside the box and nondecreasing where ``increasing``.
+        increasing: (n - 1,) bool, the consecutive pairs that may not decrease.
+        max_iter: iteration cap per element, default ``10 n + 20``.
+
+    Returns:
+        The minimiser (B, n) and the iterations (B,), float64 and int64 NumPy arrays.
+    """
+    B, n = q.shape
+    increasing = np.asarray(increasing, dtype=bool)
+    if increasing.shape != (n - 1,):
+        raise ValueError(f"`increasing` must be ({n - 1},) bool, got shape {increasing.shape}.")
+    if not (np.isfinite(Q).all() and np.isfinite(q).all()):
+        raise NonFiniteSystem("the ordered QP's system holds NaN or inf (are the model's predictions finite?).")
+    slack = 1e-12 * np.maximum(1.0, np.abs(upper - lower))
+    x0 = np.asarray(x0, dtype=np.float64)
+    if ((x0 < lower - slack) | (x0 > upper + slack)).any() or (np.diff(x0, axis=1)[:, increasing] < -1e-12).any():
+        raise ValueError("the start of the ordered QP must lie in the box and be nondecreasing where ordered.")
+    A, b_of = _ordered_constraints(n, increasing)
+    out, iterations = np.empty_like(x0), np.zeros(B, dtype=np.int64)
+    for i in range(B):
+        ridge = _RIDGE * max(np.abs(np.diagonal(Q[i])).max(), np.finfo(np.float64).tiny)
+        H = Q[i] + ridge * np.eye(n)
+        c = q[i] - ridge * x0[i]
+        out[i], iterations[i] = _active_set(H, c, A, b_of(lower[i], upper[i]), lower[i] >= upper[i],
+                                            np.clip(x0[i], lower[i], upper[i]), max_iter or 10 * n + 20)
+    return out, iterations
+
+
+def _ordered_constraints(n: int, increasing: np.ndarray):
+    """Rows ``A x <= b``: the n upper bounds, the n lower bounds, then ``x_i - x_{i+1} <= 0`` per ordered pair."""
+    pairs = np.flatnonzero(increasing)
+    order = np.zeros((len(pairs), n))
+    order[np.arange(len(pairs)), pairs] = 1.0
+    order[np.arange(len(pairs)), pairs + 1] = -1.0
+    A = np.concatenate([np.eye(n), -np.eye(n), order])
+
+    def b_of(lower, upper):
+        return np.concatenate([upper, -lower, np.zeros(len(pairs))])
+
+    return A, b_of
+
+
+def _active_set(H, c, A, b, fixed, x, max_iter: int) -> tuple[np.ndarray, int]:
+    """Nocedal & Wright's Algorithm 16.3 on ``1/2 x^T (2H) x + (2c)^T x`` from the feasible x."""
+    n = len(x)
+    working = list(np.flatnonzero(fixed))  # a fixed coordinate's upper bound, held as an equality throughout
+    equalities = set(working)
+    scale = max(np.abs(H).max(), np.abs(c).max(), 1.0)
+    for iteration in range(1, max_iter + 1):
+        g = H @ x + c
+        # 1. the step p of the working set's equality-constrained problem, and its multipliers
+        Aw = A[working]
+        m = len(working)
+        kkt = np.zeros((n + m, n + m))
+        kkt[:n, :n], kkt[:n, n:], kkt[n:, :n] = H, Aw.T, Aw
+        solution = np.linalg.solve(kkt, np.concatenate([-g, np.zeros(m)]))
+        p, multipliers = solution[:n], solution[n:]
+        if np.abs(p).max() <= 1e-13 * max(1.0, np.abs(x).max()):
+            # 2. stationary on the working set: optimal when no inequality's multiplier is negative
+            free = [j for j in range(m) if working[j] not in equalities]
+            if not free or multipliers[free].min() >= -1e-12 * scale:
+                return x, iteration
+            working.pop(free[int(np.argmin(multipliers[free]))])
+            continue
+        # 3. the longest step along p that keeps every constraint outside the working set
+        rate = A @ p
+        room = b - A @ x
+        blocking = [j for j in np.flatnonzero(rate > 1e-15) if j not in working]
+        alpha, stop = 1.0, None
+        for j in blocking:
+            length = max(room[j], 0.0) / rate[j]
+            if length < alpha:
+                alpha, stop = length, j
+        x = x + alpha * p
+        if stop is not None:
+            working.append(int(stop))
+    warnings.warn("ordered_qp stopped at its iteration cap before the optimality conditions held.",
+                  RuntimeWarning, stacklevel=3)
+    return x, max_iter
