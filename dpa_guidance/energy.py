@@ -105,6 +105,8 @@ class MixingProblem:
         prior_weight, w_ref: adds ``prior_weight * sum_k (w_k - w_ref_k)^2``; ``w_ref`` (K,) or
             (B, K), default the linear ramp.
         sigma: flow-matching noise level (``prediction_type="flow"``) instead of ``alpha_bar``.
+        linear: (B, K) or (K,) coefficients ``l`` of a linear term ``sum_k l_k w_k`` in J, e.g. a critic's
+            first-order term (:func:`dpa_guidance.critic.critic_linear_term`); J stays a convex quadratic.
         check_finite: refuse predictions holding NaN or inf (a pass over each, and a host sync on an
             accelerator); :class:`~dpa_guidance.sampling.LongRangeSampler`, which checks its model's output,
             passes False.
@@ -134,6 +136,7 @@ class MixingProblem:
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,
+        linear: torch.Tensor | None = None,
         check_finite: bool = True,
     ) -> None:
         self.prediction_type = check_prediction_type(prediction_type)
@@ -164,6 +167,7 @@ class MixingProblem:
         self.level = _noise_level(prediction_type, alpha_bar, sigma, B)
         self.energy_scale = _per_batch(energy_scale, B, "energy_scale")
         self.w_ref = self._reference(w_ref)
+        self.linear = None if linear is None else _check_linear(linear, B, K)
 
         self.x_t, self.uncond = x_t, uncond
         # P_k(w) = P0 + w_k * dP with P0 = U + s (A - U) and dP = s (B - A): everything below follows from them.
@@ -242,6 +246,8 @@ class MixingProblem:
             total = total + self.pin_weight * (w[:, idx] - val).pow(2).sum(-1)
         if self.prior_weight > 0:
             total = total + self.prior_weight * (w - self.w_ref.to(w)).pow(2).sum(-1)
+        if self.linear is not None:
+            total = total + (w * _to_device(self.linear, w.device).to(w.dtype)).sum(-1)
         return total
 
     # ------------------------------------------------------------------------------ quadratic form
@@ -349,6 +355,8 @@ class MixingProblem:
             diag = diag + self.prior_weight
             q = q - self.prior_weight * ref
             c = c + self.prior_weight * (ref**2).sum(-1)
+        if self.linear is not None:
+            q = q + 0.5 * (self.linear.numpy() if host else _to_device(self.linear, q.device))
         return diag, off, q, c
 
     def quadratic(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -388,6 +396,8 @@ class MixingProblem:
             total = total + self.pin_weight * (w[:, idx] - val).pow(2).sum(-1)
         if self.prior_weight > 0:
             total = total + self.prior_weight * (w - _to_device(self.w_ref, w.device)).pow(2).sum(-1)
+        if self.linear is not None:
+            total = total + (w * _to_device(self.linear, w.device)).sum(-1)
         return energy, overlap, total
 
     def _boundary_costs(self, mixed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -497,6 +507,17 @@ class MixingProblem:
         return (f"MixingProblem(batch={self.batch_size}, segments={self.num_segments}, "
                 f"length={self.segment_length}, overlap={self.overlap}, prediction_type={self.prediction_type!r},"
                 f" guidance_scale={self.guidance_scale}, lam={self.lam}, pins={self.pins})")
+
+
+def _check_linear(linear, batch_size: int, num_segments: int) -> torch.Tensor:
+    """A linear term's coefficients as (B, K) float64 on the host; finite."""
+    linear = torch.as_tensor(linear).detach().to(device="cpu", dtype=torch.float64)
+    if tuple(linear.shape) not in ((num_segments,), (batch_size, num_segments)):
+        raise ValueError(f"`linear` must be (K,) or (B, K) = ({num_segments},) or {(batch_size, num_segments)}, "
+                         f"got {tuple(linear.shape)}.")
+    if not torch.isfinite(linear).all():
+        raise ValueError("`linear` contains NaN or inf.")
+    return linear.expand(batch_size, num_segments).clone()
 
 
 def _is_one(coef: torch.Tensor) -> bool:
