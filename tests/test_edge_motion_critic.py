@@ -41,7 +41,8 @@ def test_examples_pair_each_real_window_with_a_sample_of_its_class(examples):
 def test_training_records_a_validation_split_by_clip_and_the_model(examples):
     ex, windows = examples
     critic, record = train_critic(ex, nfeats=139, model_sha="abc", classes=windows.classes, epochs=2, batch_size=16)
-    assert record["validation_examples"] > 0 and record["train_examples"] + record["validation_examples"] == len(ex["x0"])
+    assert record["validation_examples"] > 0
+    assert record["train_examples"] + record["validation_examples"] == len(ex["x0"])
     assert 0 <= record["validation_balanced_accuracy"] <= 1
     assert critic.config.model_sha256 == "abc" and tuple(critic.config.classes) == windows.classes
     logits = critic(ex["x0"][:5], ex["t"][:5])
@@ -57,4 +58,5 @@ def test_the_critic_is_differentiable_in_x0_and_refuses_other_features(tmp_path)
         critic(torch.randn(3, 8, 151), torch.tensor([1, 2, 3]))
     critic.save_pretrained(tmp_path)
     again = MotionCritic.from_pretrained(tmp_path)
-    torch.testing.assert_close(again(x0.detach(), torch.tensor([1, 2, 3])), critic(x0.detach(), torch.tensor([1, 2, 3])))
+    t = torch.tensor([1, 2, 3])
+    torch.testing.assert_close(again(x0.detach(), t), critic(x0.detach(), t))

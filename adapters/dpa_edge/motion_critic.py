@@ -1,4 +1,4 @@
-"""A noise-conditioned motion critic: is this x0 estimate the model's denoising of real motion, or of its own?
+"""A noise-conditioned motion critic: whether an x0 estimate comes from real motion or from the model's own.
 
 Discriminator guidance (Kim et al. 2023) trains a discriminator between real and generated samples and adds its
 log density ratio's gradient to the score. Here the critic reads what M-DPA's objective sees, the x0 estimate at
