@@ -182,6 +182,13 @@ class MixingProblem:
         self._eps_scale = eps_scale(prediction_type, self.level)  # u = eps_scale * (P - U): eps offsets cancel
         self._x0_scale, self._x0_state = x0_state_coefficients(prediction_type, self.level)
 
+    def add_linear(self, linear: torch.Tensor) -> None:
+        """Add ``sum_k l_k w_k`` to J (``linear`` (B, K) or (K,)), before the solver first reads the system."""
+        if "_host_system" in self.__dict__:
+            raise RuntimeError("the linear term must be added before the problem's system is built.")
+        linear = _check_linear(linear, self.batch_size, self.num_segments)
+        self.linear = linear if self.linear is None else self.linear + linear
+
     @functools.cached_property
     def dp(self) -> torch.Tensor:
         """``dP = s (B - A)``, (B, K, L, *F): P(w) = P0 + w dP."""

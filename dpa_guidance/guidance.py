@@ -65,7 +65,8 @@ from diffusers.configuration_utils import register_to_config
 from diffusers.guiders.guider_utils import BaseGuidance, GuiderOutput
 
 from .cfgpp import cfgpp_step_inputs, check_mixing
-from .conversions import NoiseLevel, StepLevels, resolve_prediction_type, scheduler_levels
+from .conversions import NoiseLevel, StepLevels, from_x0, resolve_prediction_type, scheduler_levels
+from .critic import CriticFn, critic_linear_term, discriminator_guidance
 from .energy import (
     DEFAULT_PINS,
     ENERGY_WEIGHTINGS,
@@ -230,8 +231,18 @@ class TransitionGuidance(BaseGuidance):
         self.history: list[StepRecord] = []
 
     # -------------------------------------------------------------------- per-step building blocks
-    def guidance_scale_at(self, step: int, num_steps: int) -> float:
-        """The CFG weight ``s`` of this step (constant or the named per-step schedule)."""
+    def guidance_scale_at(self, step: int, num_steps: int, level: NoiseLevel | None = None) -> float:
+        """The CFG weight ``s`` of this step (constant or the named per-step schedule); 1 outside the interval.
+
+        ``guidance_interval`` (Kynkaanniemi et al. 2024): guidance only where the noise level ``sigma / alpha`` of
+        ``level`` lies in ``[lo, hi]``; elsewhere ``s = 1``, the plain convex mix of the source and the target.
+        """
+        interval = self.config.get("guidance_interval")
+        if interval is not None and level is not None:
+            alpha, sigma = (float(torch.as_tensor(v).reshape(-1)[0]) for v in (level.alpha, level.sigma))
+            noise = sigma / alpha if alpha > 0 else math.inf
+            if not float(interval[0]) <= noise <= float(interval[1]):
+                return 1.0
         return guidance_scale_at(self.config.guidance_scale, step, num_steps)
 
     def energy_scale(self, level: NoiseLevel, level_next: NoiseLevel, noise_std=0.0) -> torch.Tensor:
@@ -266,17 +277,22 @@ class TransitionGuidance(BaseGuidance):
 
     def choose_weights(self, problem: MixingProblem, *, step: int, num_steps: int,
                        previous: torch.Tensor | None = None, generator: torch.Generator | None = None,
-                       positions: torch.Tensor | None = None):
-        """Return ``(w (B, K), diagnostics dict)`` for this step."""
+                       positions: torch.Tensor | None = None, critic: tuple | None = None):
+        """Return ``(w (B, K), diagnostics dict)`` for this step; ``critic`` is ``(critic_fn, timestep)`` or None."""
         raise NotImplementedError
+
+    def critic_mix(self, mixed: torch.Tensor, problem: MixingProblem, levels: StepLevels, critic_fn: CriticFn,
+                   timestep: torch.Tensor) -> torch.Tensor:
+        """The mixed prediction after the critic's own correction (none here: M-DPA's acts through the weights)."""
+        return mixed
 
     def mix(self, x_t: torch.Tensor, uncond: torch.Tensor, source: torch.Tensor, target: torch.Tensor, *,
             levels: StepLevels, prediction_type: str, overlap: int, root_channels: Sequence[int] = (),
             step: int, num_steps: int, timestep: torch.Tensor, previous: torch.Tensor | None = None,
             generator: torch.Generator | None = None, pins: Mapping[int, float] | None = None,
             positions: torch.Tensor | None = None, stitching: str | None = None,
-            blend_window: str | None = None,
-            prepared: bool = False) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
+            blend_window: str | None = None, prepared: bool = False,
+            critic_fn: CriticFn | None = None) -> tuple[torch.Tensor, MixingProblem, StepRecord]:
         """One step's mix, shared by the sampler and the guider: choose w, return the stitched P(w).
 
         Tensors are (B, K, L, *F); entries that :meth:`required_predictions` marks unneeded may hold
@@ -292,7 +308,7 @@ class TransitionGuidance(BaseGuidance):
             masks = self.required_predictions(x_t.shape[1], pins, positions)
             need_source, need_target = (m.to(x_t.device) for m in masks)
             source, target = fill_unused(source, target, need_source, need_target)
-        s = self.guidance_scale_at(step, num_steps)
+        s = self.guidance_scale_at(step, num_steps, levels.level)
         c_t = self.energy_scale(levels.level, levels.level_next, levels.noise_std).expand(x_t.shape[0])
         problem = self.build_problem(
             x_t, uncond, source, target, prediction_type=prediction_type, overlap=overlap,
@@ -300,10 +316,13 @@ class TransitionGuidance(BaseGuidance):
             energy_scale=c_t, pins=pins, positions=positions, stitching=stitching, blend_window=blend_window,
             check_finite=not prepared,
         )
+        critic = None if critic_fn is None or self.config.get("critic_scale", 0.0) == 0 else (critic_fn, timestep)
         w, diagnostics = self.choose_weights(problem, step=step, num_steps=num_steps, previous=previous,
-                                             generator=generator, positions=positions)
+                                             generator=generator, positions=positions, critic=critic)
         mixed = problem.mixed(w)
         energy, overlap_cost, objective = problem.evaluate(w, mixed)
+        if critic is not None:
+            mixed = self.critic_mix(mixed, problem, levels, *critic)
         prediction = problem.stitch_(mixed)  # copy: P_k+1[:o] <- P_k[L-o:]; else their windowed mean
         # E and C are sums of squares; their Gram-form evaluation can round a hair below 0.
         record = StepRecord(w, energy.clamp_min(0), overlap_cost.clamp_min(0), objective, c_t, s, timestep,
@@ -507,6 +526,11 @@ class ControlEnergyGuidance(TransitionGuidance):
         junction_weight: weight of the junction cost (consecutive segments' x0 move alike across their overlap;
             :class:`MixingProblem`); 0: none.
         junction_order: 1 (velocity) or 2 (velocity and acceleration) in the junction cost.
+        critic_scale: weight of the critic's log density ratio in J (0: none): to first order in the weights a
+            linear term (:func:`dpa_guidance.critic.critic_linear_term`) around the step's initial weights, so the
+            exact solver stays exact; the critic is the sampler's ``critic_fn``.
+        guidance_interval: ``(lo, hi)`` noise levels ``sigma / alpha`` within which the CFG weight applies
+            (elsewhere ``s = 1``); None (default): every step.
         order: ``"none"`` (default) or ``"increasing"``: the weights never fall along the sequence,
             ``w_k <= w_{k+1}`` within each interval between waypoints (the paper's progressive transformation),
             so the motion never turns back toward the source; solved exactly (``solver="exact"``, ``init``
@@ -540,9 +564,12 @@ class ControlEnergyGuidance(TransitionGuidance):
         junction_weight: float = 0.0,
         junction_order: int = 1,
         order: str = "none",
+        critic_scale: float = 0.0,
+        guidance_interval: tuple[float, float] | None = None,
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
                          mixing, stitching, blend_window, junction_weight, junction_order)
+        check_realism(critic_scale, guidance_interval)
         _check_choice("solver", solver, SOLVERS)
         _check_choice("init", init, INITS)
         _check_choice("order", order, ORDERS)
@@ -584,8 +611,9 @@ class ControlEnergyGuidance(TransitionGuidance):
         lo, hi = self.config.bounds
         return (lo + (hi - lo) * u).to(device)
 
-    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
-        """Solve the step's problem from the initial (or previous) weights."""
+    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None,
+                       critic=None):
+        """Solve the step's problem from the initial (or previous) weights, the critic's term linearised there."""
         like = dict(dtype=problem.p0.dtype, device="cpu")  # the start point lives on the host, as the solvers do
         if self.config.warm_start and previous is not None:
             init = previous.to(**like)  # on an accelerator: a second host sync per step, with warm_start only
@@ -595,6 +623,9 @@ class ControlEnergyGuidance(TransitionGuidance):
         if not (self._enabled and self.in_interval(step, num_steps)):  # _enabled: diffusers' enable()/disable()
             return initial_weights(problem, init, tuple(self.config.bounds)), {"optimised": False}
         bounds = tuple(self.config.bounds)
+        if critic is not None:
+            start = initial_weights(problem, init, bounds)
+            problem.add_linear(critic_linear_term(problem, critic[0], start, critic[1], self.config.critic_scale))
         if self.config.solver == "exact":
             increasing = None
             if self.config.order == "increasing":
@@ -627,8 +658,11 @@ class ScheduleGuidance(TransitionGuidance):
         schedule: a name (``"linear"``, ``"sigmoid"``, ``"sine"``, ``"cosine"``) or a callable
             ``f(u: Tensor[K]) -> Tensor[K]`` (accepted at run time; such a guider cannot be saved).
         guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled, mixing,
-            stitching, blend_window, junction_weight, junction_order: as in :class:`ControlEnergyGuidance` (they
-            only affect what is recorded, and the mix).
+            stitching, blend_window, junction_weight, junction_order, guidance_interval: as in
+            :class:`ControlEnergyGuidance` (they only affect what is recorded, and the mix).
+        critic_scale: discriminator guidance's weight (0: none): the mix's x0 estimate moves up the critic's
+            log density ratio (:func:`dpa_guidance.critic.discriminator_guidance`), the schedules' counterpart of
+            M-DPA's critic term.
     """
 
     @register_to_config
@@ -648,9 +682,12 @@ class ScheduleGuidance(TransitionGuidance):
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,
+        critic_scale: float = 0.0,
+        guidance_interval: tuple[float, float] | None = None,
     ):
         super().__init__(guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
                          mixing, stitching, blend_window, junction_weight, junction_order)
+        check_realism(critic_scale, guidance_interval)
         if isinstance(schedule, str) and schedule.startswith(CUSTOM_SCHEDULE_PREFIX):
             raise ValueError("a custom schedule cannot be restored from a config: pass the callable itself.")
         self._schedule: Callable = get_schedule(schedule)
@@ -671,7 +708,8 @@ class ScheduleGuidance(TransitionGuidance):
         """The schedule's fixed weights (K,) at the segments' ``positions`` (default: per interval of ``pins``)."""
         return apply_schedule(self._schedule, resolve_positions(pins, num_segments, positions, **like))
 
-    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None):
+    def choose_weights(self, problem, *, step, num_steps, previous=None, generator=None, positions=None,
+                       critic=None):
         """The fixed schedule, whatever the state (its weights are made once per layout and kept)."""
         key = (problem.num_segments, tuple(sorted(problem.pins.items())),
                None if positions is None else tuple(torch.as_tensor(positions).tolist()), problem.p0.dtype)
@@ -683,6 +721,13 @@ class ScheduleGuidance(TransitionGuidance):
                                      dtype=problem.p0.dtype)
         w = memo[key].expand(problem.batch_size, -1).contiguous()
         return _to_device(w, problem.p0.device), {"optimised": False}
+
+    def critic_mix(self, mixed, problem, levels, critic_fn, timestep):
+        """Discriminator guidance: the mix's x0 estimate moved up the critic, as the prediction the scheduler takes."""
+        x0 = problem._to_x0(mixed)
+        variance = float(torch.as_tensor(problem.level.sigma).reshape(-1)[0]) ** 2
+        guided = discriminator_guidance(x0, critic_fn, timestep, self.config.critic_scale, variance)
+        return from_x0(guided, problem.x_t, problem.prediction_type, problem.level)
 
     def required_predictions(self, num_segments, pins=None, positions=None):
         """Segments at weight 0 need no target call, at weight 1 no source call."""
@@ -696,6 +741,17 @@ def _check_triples(fields: dict, name: str) -> None:
         if isinstance(value, tuple) and len(value) != 3:
             raise ValueError(f"`{name}[{key!r}]` must be a (source, target, uncond) triple for a three-prediction "
                              f"guider, got a tuple of {len(value)}.")
+
+
+def check_realism(critic_scale: float, guidance_interval) -> None:
+    """Refuse a negative or non-finite ``critic_scale`` and an interval that is not ``(lo, hi)``, ``0 <= lo <= hi``."""
+    if not (math.isfinite(float(critic_scale)) and float(critic_scale) >= 0):
+        raise ValueError(f"`critic_scale` must be a finite number >= 0, got {critic_scale}.")
+    if guidance_interval is not None:
+        lo, hi = (float(v) for v in guidance_interval)
+        if not (len(guidance_interval) == 2 and 0 <= lo <= hi):
+            raise ValueError("`guidance_interval` must be None or (lo, hi) noise levels sigma / alpha with "
+                             f"0 <= lo <= hi, got {guidance_interval}.")
 
 
 def _check_choice(name: str, value, choices) -> None:

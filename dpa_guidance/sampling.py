@@ -31,6 +31,7 @@ steps with the mixed prediction, ``"cfg++"`` re-noises with the unconditional ep
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -124,9 +125,12 @@ class LongRangeSampler:
         stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching.STITCHINGS`); None
             (default) takes the guidance's ``stitching``. The state and the noise are always copied.
         blend_window: the crossfade's ramp (`dpa_guidance.stitching.BLEND_WINDOWS`); None: the guidance's.
-        denoised_fn: applied to the x0 estimate of the stitched prediction before every scheduler step (as in
-            guided-diffusion's ``denoised_fn``): a projection onto the representation's constraints, e.g. unit
-            6D rotation rows. It must act frame by frame, so the stitched overlaps stay identical.
+        denoised_fn: applied to the x0 estimate of the stitched prediction (B, K, L, *F) before every scheduler
+            step (as in guided-diffusion's ``denoised_fn``): a projection onto the representation's constraints,
+            e.g. unit 6D rotation rows. Called ``denoised_fn(x0)``, or ``denoised_fn(x0, t)`` with the step's
+            timestep where it takes two arguments; it must keep the stitched overlaps identical.
+        critic_fn: a critic ``critic_fn(x0, t) -> (N,)`` log density ratios (:mod:`dpa_guidance.critic`), used by
+            guidance with a ``critic_scale``; None: none.
     """
 
     def __init__(
@@ -141,7 +145,8 @@ class LongRangeSampler:
         use_clipped_model_output: bool = False,
         stitching: str | None = None,
         blend_window: str | None = None,
-        denoised_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        denoised_fn: Callable[..., torch.Tensor] | None = None,
+        critic_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         if not callable(model_fn):
             raise TypeError("`model_fn` must be callable as model_fn(x, t, cond).")
@@ -163,7 +168,9 @@ class LongRangeSampler:
         self.stitching, self.blend_window = stitching, blend_window
         if denoised_fn is not None and not callable(denoised_fn):
             raise TypeError("`denoised_fn` must be None or callable as denoised_fn(x0) -> x0.")
-        self.denoised_fn = denoised_fn
+        if critic_fn is not None and not callable(critic_fn):
+            raise TypeError("`critic_fn` must be None or callable as critic_fn(x0, t) -> log density ratios.")
+        self.denoised_fn, self.critic_fn = denoised_fn, critic_fn
 
     @torch.no_grad()
     def sample(
@@ -387,13 +394,14 @@ class LongRangeSampler:
                     root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
                     previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
                     positions=positions, stitching=self.stitching, blend_window=self.blend_window, prepared=True,
+                    critic_fn=self.critic_fn,
                 )
             except NonFiniteSystem:  # the exact solver met a NaN: say whose
                 finite.check(out, i, t)
                 raise
             finite.check(out, i, t, summary=record.energy)
             if self.denoised_fn is not None:
-                prediction = self._denoised(prediction, problem.x_t, level.level)
+                prediction = self._denoised(prediction, problem.x_t, level.level, t)
             if noise_in_step:
                 step_kwargs["variance_noise"] = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
             model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
@@ -423,11 +431,12 @@ class LongRangeSampler:
             self._levels_cache = cached = (scheduler, key, levels)
         return cached[2]
 
-    def _denoised(self, prediction: torch.Tensor, x_t: torch.Tensor, level) -> torch.Tensor:
+    def _denoised(self, prediction: torch.Tensor, x_t: torch.Tensor, level, t: torch.Tensor) -> torch.Tensor:
         """The prediction whose x0 estimate went through `denoised_fn` (x0 models: the prediction itself)."""
+        project = self.denoised_fn if _arity(self.denoised_fn) < 2 else functools.partial(_with_t, self.denoised_fn, t)
         if self.prediction_type == "sample":
-            return self.denoised_fn(prediction)
-        x0 = self.denoised_fn(to_x0(prediction, x_t, self.prediction_type, level))
+            return project(prediction)
+        x0 = project(to_x0(prediction, x_t, self.prediction_type, level))
         return from_x0(x0, x_t, self.prediction_type, level)
 
     def _initial_state(self, shape, latents, generator, device, dtype) -> torch.Tensor:
@@ -581,6 +590,22 @@ def _model_conditions(c: torch.Tensor, mask: torch.Tensor, batch_size: int, per_
     if per_sample:  # (B, K, *S)
         return c[:, mask].flatten(0, 1)
     return c[mask].unsqueeze(0).expand((batch_size,) + c[mask].shape).flatten(0, 1)
+
+
+def _arity(fn: Callable) -> int:
+    """How many positional arguments ``fn`` takes (1 for a callable whose signature cannot be read)."""
+    try:
+        parameters = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return 1
+    kinds = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    if any(p.kind == inspect.Parameter.VAR_POSITIONAL for p in parameters):
+        return 2
+    return sum(p.kind in kinds for p in parameters)
+
+
+def _with_t(fn: Callable, t: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+    return fn(x0, t)
 
 
 def _as_prediction(out) -> torch.Tensor:

@@ -71,3 +71,85 @@ def test_a_critic_must_score_each_segment():
         critic_linear_term(p, lambda x0, t: x0.sum(), w0, torch.tensor(10), scale=1.0)
     with pytest.raises(ValueError, match="`linear` must be"):
         problem(B=2, K=4, linear=torch.zeros(3))
+
+
+def _sampler_run(guidance, critic_fn=None, denoised_fn=None, prediction_type="epsilon"):
+    from diffusers import DDIMScheduler
+
+    from dpa_guidance import LongRangeSampler
+    from dpa_guidance.testing import GaussianClassModel
+
+    scheduler = DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type=prediction_type, clip_sample=False)
+    model = GaussianClassModel(torch.tensor([[-1.0, 0.0], [1.0, 0.5]]), 16, prediction_type=prediction_type,
+                               alphas_cumprod=scheduler.alphas_cumprod)
+    sampler = LongRangeSampler(model, scheduler, segment_length=16, overlap=8, stitching="crossfade",
+                               critic_fn=critic_fn, denoised_fn=denoised_fn)
+    return sampler.sample(source=torch.tensor(0), target=torch.tensor(1), null=torch.tensor(-1), num_segments=5,
+                          batch_size=2, feature_dim=2, guidance=guidance, num_inference_steps=10,
+                          generator=torch.Generator().manual_seed(0), progress=False)
+
+
+def _constant(x0, t):
+    return 0 * x0.flatten(1).sum(-1) + 1.0
+
+
+def _targetward(x0, t):
+    """Prefers x0 near the target class's mean (1, 0.5)."""
+    return -(x0 - torch.tensor([1.0, 0.5], dtype=x0.dtype)).pow(2).flatten(1).sum(-1)
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
+def test_a_constant_critic_in_the_sampler_changes_nothing_for_mdpa_and_the_schedules(prediction_type):
+    from dpa_guidance import ControlEnergyGuidance, ScheduleGuidance
+
+    for make in (lambda **kw: ControlEnergyGuidance(**kw), lambda **kw: ScheduleGuidance("sine", **kw)):
+        plain = _sampler_run(make(), prediction_type=prediction_type)
+        with_critic = _sampler_run(make(critic_scale=3.0), _constant, prediction_type=prediction_type)
+        if prediction_type == "sample":
+            assert torch.equal(plain.sequence, with_critic.sequence)
+        else:  # the schedules' x0 round trip rounds
+            torch.testing.assert_close(plain.sequence, with_critic.sequence, rtol=1e-5, atol=1e-5)
+        assert torch.equal(plain.weights, with_critic.weights)
+
+
+def test_a_critic_moves_mdpas_weights_and_a_schedules_motion_toward_what_it_prefers():
+    from dpa_guidance import ControlEnergyGuidance, ScheduleGuidance
+
+    plain = _sampler_run(ControlEnergyGuidance())
+    guided = _sampler_run(ControlEnergyGuidance(critic_scale=1.0), _targetward)
+    assert guided.weights[0, :, 1:-1].mean() > plain.weights[0, :, 1:-1].mean() + 0.05  # from the same state
+    assert guided.weights[:, :, 1:-1].mean() > plain.weights[:, :, 1:-1].mean() + 0.05
+    sine, sine_dg = _sampler_run(ScheduleGuidance("sine")), _sampler_run(ScheduleGuidance("sine", critic_scale=1.0),
+                                                                         _targetward)
+    target = torch.tensor([1.0, 0.5])
+    assert (sine_dg.sequence - target).pow(2).mean() < (sine.sequence - target).pow(2).mean()
+    assert torch.equal(sine.weights, sine_dg.weights)
+
+
+def test_the_guidance_interval_turns_cfg_off_outside_it():
+    from dpa_guidance import ControlEnergyGuidance
+
+    plain = _sampler_run(ControlEnergyGuidance(guidance_scale=2.0))
+    everywhere = _sampler_run(ControlEnergyGuidance(guidance_scale=2.0, guidance_interval=(0.0, float("inf"))))
+    nowhere = _sampler_run(ControlEnergyGuidance(guidance_scale=2.0, guidance_interval=(1e6, 1e7)))
+    unguided = _sampler_run(ControlEnergyGuidance(guidance_scale=1.0))
+    assert torch.equal(plain.sequence, everywhere.sequence)
+    assert torch.equal(nowhere.sequence, unguided.sequence)
+    assert (nowhere.guidance_scale == 1).all() and (plain.guidance_scale == 2).all()
+    with pytest.raises(ValueError, match="`guidance_interval` must be None or"):
+        ControlEnergyGuidance(guidance_interval=(2.0, 1.0))
+    with pytest.raises(ValueError, match="`critic_scale` must be a finite number >= 0"):
+        ControlEnergyGuidance(critic_scale=-1.0)
+
+
+def test_a_two_argument_denoised_fn_gets_the_steps_timestep():
+    from dpa_guidance import ControlEnergyGuidance
+
+    seen = []
+
+    def project(x0, t):
+        seen.append(int(t))
+        return x0
+
+    result = _sampler_run(ControlEnergyGuidance(), denoised_fn=project)
+    assert seen == result.timesteps.tolist()
