@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from dpa_edge.c2st import two_sample_test, wilson_interval
+from dpa_edge.evaluation.c2st import two_sample_test, wilson_interval
 
 
 def test_one_distribution_is_at_chance_and_two_apart_are_told_apart():

@@ -4,8 +4,8 @@ import dataclasses
 import pytest
 import torch
 
-from dpa_edge.contacts import foot_contact_projection, hold_planted_feet, planted_slide
 from dpa_edge.data import embedded_clips
+from dpa_edge.generation.contacts import foot_contact_projection, hold_planted_feet, planted_slide
 from dpa_edge.model.pretrained import DEFAULT_MODEL_DIR
 from dpa_edge.model.representation import HORIZONTAL_ROOT_CHANNELS, MinMaxNormalizer, motion_to_features
 

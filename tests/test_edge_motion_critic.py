@@ -4,7 +4,7 @@ import torch
 from edge_helpers import tiny_compare_inputs
 
 from dpa_edge.data.windows import WindowSet
-from dpa_edge.motion_critic import CRITIC_SEED_OFFSET, MotionCritic, critic_examples, train_critic
+from dpa_edge.generation.motion_critic import CRITIC_SEED_OFFSET, MotionCritic, critic_examples, train_critic
 
 
 def _windows(n=24, frames=8, classes=("everyday", "dance")):

@@ -3,10 +3,10 @@
 import pytest
 from test_edge_export import make_tiny_model_dir
 
+from dpa_edge.generation.motion_critic import MotionCritic, model_sha256
+from dpa_edge.generation.realism import REALISM_ADDONS, check_weak_twin, load_critic, parse_realism
 from dpa_edge.io.readers import MotionFileError
 from dpa_edge.model.pretrained import load_pretrained
-from dpa_edge.motion_critic import MotionCritic, model_sha256
-from dpa_edge.realism import REALISM_ADDONS, check_weak_twin, load_critic, parse_realism
 
 
 def test_realism_names_parse_and_unknown_ones_are_refused_listing_the_valid():

@@ -1,10 +1,10 @@
 """The realism add-ons of `dpa-motion --realism NAME[,NAME]`: their names, and the checks of a weak twin and a critic.
 
 - ``weak``: guidance away from a weak twin of the model (`dpa_guidance.weak.autoguided`);
-- ``critic``: the motion critic's log density ratio (`dpa_edge.motion_critic`): a linear term in M-DPA's
+- ``critic``: the motion critic's log density ratio (`dpa_edge.generation.motion_critic`): a linear term in M-DPA's
   objective, discriminator guidance of the x0 estimate for a schedule (`dpa_guidance.critic`);
 - ``interval``: guidance within an interval of noise levels only;
-- ``contacts``: the foot-contact projection of the x0 estimates at late steps (`dpa_edge.contacts`).
+- ``contacts``: the foot-contact projection of the x0 estimates at late steps (`dpa_edge.generation.contacts`).
 
 A weak twin or a critic made for another model is refused, naming the difference.
 """
@@ -15,9 +15,9 @@ from pathlib import Path
 
 import torch
 
+from dpa_edge.generation.motion_critic import MotionCritic, model_sha256
 from dpa_edge.io.readers import MotionFileError, reading
 from dpa_edge.model.pretrained import PretrainedModel
-from dpa_edge.motion_critic import MotionCritic, model_sha256
 
 __all__ = ["REALISM_ADDONS", "check_weak_twin", "load_critic", "parse_realism"]
 
@@ -63,7 +63,7 @@ def load_critic(directory: str | Path, model: PretrainedModel) -> MotionCritic:
     if not config.is_file():
         raise FileNotFoundError(f"{directory} holds no critic: {config.name} is missing (make one with "
                                 f"`dpa-motion critic --model DIR`)")
-    with reading(directory, "a motion critic saved by dpa_edge.motion_critic"):
+    with reading(directory, "a motion critic saved by dpa_edge.generation.motion_critic"):
         critic = MotionCritic.from_pretrained(directory).eval()
     expected = model_sha256(model.directory)
     problems = []
