@@ -11,14 +11,7 @@ from typing import Any
 
 import torch
 
-from dpa_edge.model.recipe import (
-    DATASETS,
-    MIXED_PRECISION,
-    OPTIMIZERS,
-    PRESETS,
-    TrainConfig,
-    preset,
-)
+from dpa_edge.model.recipe import DATASETS, MIXED_PRECISION, OPTIMIZERS, PRESETS, TrainConfig, preset
 from dpa_edge.training.train import NonFiniteLossError, train
 
 _FIELD_HELP = {
