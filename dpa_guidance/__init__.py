@@ -8,6 +8,7 @@ from .known import KnownFrames
 from .pace import CalibratedGuidance, CalibratedSchedule, Calibration, calibrated_schedule, progress_profile
 from .presets import SamplingPreset, edge_preset, edge_scheduler
 from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
+from .scheduler_step import NonFiniteStep, guarded_step
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule, step_schedule
 from .solvers import solve_adam, solve_exact
 from .timeline import SegmentConditions, segment_conditions
@@ -25,6 +26,7 @@ __all__ = [
     "KnownFrames",
     "LongRangeSampler",
     "MixingProblem",
+    "NonFiniteStep",
     "SampleResult",
     "SegmentConditions",
     "SamplingPreset",
@@ -36,6 +38,7 @@ __all__ = [
     "cosine_schedule",
     "edge_preset",
     "edge_scheduler",
+    "guarded_step",
     "linear_schedule",
     "progress_profile",
     "segment_conditions",

@@ -24,7 +24,10 @@ and round-trips through ``save_pretrained`` / ``from_pretrained``. They run in t
               batch.noise_pred = denoise_segments(x, t, batch.class_labels)  # (B, K, L, *F)
               guider.cleanup_models(model)
           out = guider(batches)                                             # stitched mixed prediction
-          x = guider.stitch(scheduler.step(out.pred, t, out.sample).prev_sample)  # hard state constraint
+          x = guider.stitch(guarded_step(scheduler, out.pred, t, out.sample).prev_sample)  # hard state constraint
+
+  (``dpa_guidance.guarded_step`` is ``scheduler.step`` without DDIM's float32 NaN at eta > 0,
+  :mod:`dpa_guidance.scheduler_step`; ``scheduler.step`` itself works the same elsewhere.)
 
   ``denoise_segments`` is the loop's own callable (examples/diffusers_guider.py): it takes the whole latents
   (B, K, L, *F) and one condition, and returns the native prediction shaped like them, reshaping for the

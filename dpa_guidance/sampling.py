@@ -43,6 +43,7 @@ from .conversions import StepLevels, from_x0, is_stochastic, resolve_prediction_
 from .energy import _to_device
 from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, finish_known, impose_known
+from .scheduler_step import NonFiniteStep, guarded_step, non_finite_step_message
 from .solvers import NonFiniteSystem
 from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, overlap_add, stitch_overlaps, stitch_overlaps_
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
@@ -397,7 +398,8 @@ class LongRangeSampler:
             if noise_in_step:
                 step_kwargs["variance_noise"] = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
             model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
-            x = self.scheduler.step(model_output, t, sample, **step_kwargs).prev_sample
+            x = guarded_step(self.scheduler, model_output, t, sample, step=i, check=False, **step_kwargs).prev_sample
+            finite.check_step(self.scheduler, model_output, sample, x, i, t)
             if known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
                 if i == len(timesteps) - 1:  # with known.blend_frames, the residual fades into the neighbours
                     x = finish_known(x, known, self.overlap)
@@ -546,34 +548,58 @@ def _as_slice(index: torch.Tensor, device: torch.device) -> slice | torch.Tensor
 
 
 class _FiniteCheck:
-    """Refuses model outputs holding NaN or inf: at once on the CPU, at the end of the run on an accelerator.
+    """Refuses NaN and inf, naming where they arose: at once on the CPU, at the end of the run on an accelerator.
 
-    On the CPU a summary tells: the step's energy record (every row of the model's output enters the energy's
-    inner products, and a NaN or inf there leaves the record non-finite whatever the weights, 0 * inf included),
-    or else a sum; only when it is not finite (or overflowed) are the elements looked at. Elsewhere reading a
-    device value is a host sync, so each step's verdict on the elements stays on the device and :meth:`finish`
-    reads them all once after the last step (a NaN reaching the exact solver first is refused there,
-    `dpa_guidance.solvers.NonFiniteSystem`).
+    Two places can make them: the model's output (:meth:`check`) and the scheduler's step (:meth:`check_step`,
+    `dpa_guidance.scheduler_step.NonFiniteStep`: a step that made them from a finite output and state). On the CPU a
+    summary tells: the step's energy record (every row of the model's output enters the energy's inner products,
+    and a NaN or inf there leaves the record non-finite whatever the weights, 0 * inf included), or else a sum; only
+    when it is not finite (or overflowed) are the elements looked at. Elsewhere reading a device value is a host
+    sync, so each step's verdicts stay on the device and :meth:`finish` reads them all once after the last step and
+    names the first (a NaN reaching the exact solver first is refused there, `dpa_guidance.solvers.NonFiniteSystem`).
     """
 
     def __init__(self, device: torch.device) -> None:
         self.eager = torch.device(device).type == "cpu"
         self.verdicts: list[torch.Tensor] = []
+        self.places: list[tuple[int, bool]] = []  # each verdict's (step, whether it is the scheduler step's)
+        self.scheduler = None
 
     def check(self, out: torch.Tensor, step: int, t: torch.Tensor, summary: torch.Tensor | None = None) -> None:
         if self.eager:
             summary = out.sum() if summary is None else summary
             if not torch.isfinite(summary).all() and not torch.isfinite(out).all():
-                raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {t.item()}).")
+                raise ValueError(_model_message(step, t))
         else:
             self.verdicts.append(torch.isfinite(out).all())
+            self.places.append((step, False))
+
+    def check_step(self, scheduler, model_output: torch.Tensor, sample: torch.Tensor, x: torch.Tensor, step: int,
+                   t: torch.Tensor) -> None:
+        """The scheduler's step from a finite prediction and state gave x: refuse NaN and inf in it."""
+        if self.eager:
+            if not torch.isfinite(x.sum()) and not torch.isfinite(x).all():
+                if torch.isfinite(model_output).all() and torch.isfinite(sample).all():
+                    raise NonFiniteStep(non_finite_step_message(scheduler, t, step))
+                raise ValueError(f"the guided prediction holds NaN or inf at step {step} (timestep {t.item()}).")
+        else:
+            self.scheduler = scheduler
+            self.verdicts.append(torch.isfinite(x).all())
+            self.places.append((step, True))
 
     def finish(self, timesteps: torch.Tensor) -> None:
         if self.verdicts:
             verdicts = torch.stack(self.verdicts).cpu()  # one host sync per run
             if not bool(verdicts.all()):
-                step = int((~verdicts).nonzero()[0, 0])
-                raise ValueError(f"model_fn returned NaN or inf at step {step} (timestep {timesteps[step].item()}).")
+                step, of_step = self.places[int((~verdicts).nonzero()[0, 0])]
+                if of_step:
+                    raise NonFiniteStep(non_finite_step_message(self.scheduler, timesteps[step], step))
+                raise ValueError(_model_message(step, timesteps[step]))
+
+
+def _model_message(step: int, t: torch.Tensor) -> str:
+    return (f"model_fn returned NaN or inf at step {step} (timestep {t.item()}): the model's output, from a finite "
+            "state.")
 
 
 def _model_conditions(c: torch.Tensor, mask: torch.Tensor, batch_size: int, per_sample: bool) -> torch.Tensor:

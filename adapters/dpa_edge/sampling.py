@@ -20,6 +20,7 @@ import torch
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
+from dpa_guidance.scheduler_step import guarded_step
 
 DEFAULT_STITCHING = "crossfade"
 """How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
@@ -186,5 +187,5 @@ def sample_classes(
         conditional, unconditional = both.chunk(2)
         x0 = unconditional + guidance_scale * (conditional - unconditional)
         noise = torch.randn(shape, generator=generator).to(x)
-        x = scheduler.step(x0, t, x, eta=eta, use_clipped_model_output=True, variance_noise=noise).prev_sample
+        x = guarded_step(scheduler, x0, t, x, eta=eta, use_clipped_model_output=True, variance_noise=noise).prev_sample
     return x
