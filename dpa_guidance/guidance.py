@@ -80,7 +80,7 @@ from .energy import (
 )
 from .schedules import Schedule, apply_schedule, check_guidance_scale, get_schedule, guidance_scale_at, schedule_name
 from .solvers import initial_weights, solve_adam, solve_exact
-from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, stitch_overlaps
+from .stitching import DEFAULT_BLEND_WINDOW, DEFAULT_STITCHING, check_stitching, stitch_overlaps
 from .timeline import resolve_positions, segment_positions
 
 if TYPE_CHECKING:
@@ -210,8 +210,20 @@ class TransitionGuidance(BaseGuidance):
 
     _input_predictions = ["pred_cond_source", "pred_cond_target", "pred_uncond"]
 
+    def register_to_config(self, **kwargs) -> None:
+        """The configuration, without the ``_use_default_values`` record that diffusers' decorator adds.
+
+        diffusers lists every argument not given *by keyword* there (positional ones included) and
+        ``from_config`` then drops them for the defaults: ``ScheduleGuidance("cosine")`` came back as Sine and
+        ``ControlEnergyGuidance(3.0)`` with scale 2, through ``from_config``,
+        ``ComponentSpec.from_component(g).create()`` and ``new()`` alike. A guider's configuration is every
+        argument's value, so all of it is kept.
+        """
+        kwargs.pop("_use_default_values", None)
+        super().register_to_config(**kwargs)
+
     def __init__(self, guidance_scale, lam, energy_weight, energy_weighting, root_alignment, start, stop, enabled,
-                 mixing="cfg", stitching="copy", blend_window=DEFAULT_BLEND_WINDOW, junction_weight=0.0,
+                 mixing="cfg", stitching=DEFAULT_STITCHING, blend_window=DEFAULT_BLEND_WINDOW, junction_weight=0.0,
                  junction_order=1):
         with _quiet_experimental_warning():
             super().__init__(start=start, stop=stop, enabled=enabled)
@@ -501,10 +513,11 @@ class ControlEnergyGuidance(TransitionGuidance):
         enabled: diffusers' switch; a disabled guider keeps the initial weights.
         mixing: the update rule, ``"cfg"`` (default: the scheduler steps with P) or ``"cfg++"`` (x0 from P,
             re-noising with the unconditional eps; DDIM and DDPM only; see :mod:`dpa_guidance.cfgpp`).
-        stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching`): ``"copy"``
-            (default, EDGE's and the paper's: segment k's tail overwrites k+1's head), ``"average"`` (their mean)
-            or ``"crossfade"`` (k's weight falls from 1 to 0 across the overlap: no jump where a segment's own
-            frames resume). The states and the noise are copied either way.
+        stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching`): ``"crossfade"``
+            (default, `dpa_guidance.stitching.DEFAULT_STITCHING`: k's weight falls from 1 to 0 across the overlap,
+            no jump where a segment's own frames resume), ``"average"`` (their mean) or ``"copy"`` (EDGE's and the
+            paper's: segment k's tail overwrites k+1's head, a jolt at every seam). The guidance alone decides it:
+            the sampler stitches with it. The states and the noise are copied either way.
         blend_window: the crossfade's ramp, ``"cosine"`` (default, raised cosine) or ``"linear"``.
         junction_weight: weight of the junction cost (consecutive segments' x0 move alike across their overlap;
             :class:`MixingProblem`); 0: none.
@@ -533,7 +546,7 @@ class ControlEnergyGuidance(TransitionGuidance):
         stop: float = 1.0,
         enabled: bool = True,
         mixing: str = "cfg",
-        stitching: str = "copy",
+        stitching: str = DEFAULT_STITCHING,
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,
@@ -546,8 +559,9 @@ class ControlEnergyGuidance(TransitionGuidance):
         _check_nonnegative(prior_weight=prior_weight)
         if pin_weight is not None:
             _check_nonnegative(pin_weight=pin_weight)
-        if trust_region is not None and not float(trust_region) > 0:
-            raise ValueError(f"`trust_region` must be None or > 0, got {trust_region}.")
+        if trust_region is not None and not (math.isfinite(float(trust_region)) and float(trust_region) > 0):
+            raise ValueError(f"`trust_region` must be None (the whole box) or a finite number > 0 (a radius in weight "
+                             f"units; the weights lie in `bounds`), got {trust_region}.")
         if not (len(bounds) == 2 and float(bounds[0]) < float(bounds[1])):
             raise ValueError(f"`bounds` must be (lower, upper) with lower < upper, got {bounds}.")
         if int(adam_steps) < 0 or not float(adam_lr) > 0:
@@ -633,7 +647,7 @@ class ScheduleGuidance(TransitionGuidance):
         stop: float = 1.0,
         enabled: bool = True,
         mixing: str = "cfg",
-        stitching: str = "copy",
+        stitching: str = DEFAULT_STITCHING,
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,

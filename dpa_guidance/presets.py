@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from diffusers import DDIMScheduler
 
 from .sampling import LongRangeSampler, ModelFn
-from .stitching import DEFAULT_BLEND_WINDOW
+from .stitching import DEFAULT_BLEND_WINDOW, DEFAULT_STITCHING
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,7 @@ class SamplingPreset:
     num_inference_steps: int
     eta: float
     guidance_scale: float | str
-    stitching: str = "copy"  # the guidance's stitching to use with it (`dpa_guidance.stitching`)
+    stitching: str = DEFAULT_STITCHING  # advice: the stitching to configure the guidance with (it alone decides)
     blend_window: str = DEFAULT_BLEND_WINDOW
 
 
@@ -32,7 +32,7 @@ def edge_scheduler() -> DDIMScheduler:
 
 
 def edge_preset(model_fn: ModelFn, segment_length: int = 150, root_channels: Sequence[int] = (4, 5, 6),
-                max_batch_size: int | None = None, stitching: str = "crossfade",
+                max_batch_size: int | None = None, stitching: str = DEFAULT_STITCHING,
                 blend_window: str = DEFAULT_BLEND_WINDOW) -> SamplingPreset:
     """EDGE's long-form sampling (Tseng et al. 2023), with the predictions cross-faded on the overlaps.
 

@@ -45,7 +45,14 @@ from .guidance import ControlEnergyGuidance, TransitionGuidance, stack_records
 from .known import KnownFrames, finish_known, impose_known
 from .scheduler_step import NonFiniteStep, guarded_step, non_finite_step_message
 from .solvers import NonFiniteSystem
-from .stitching import DEFAULT_BLEND_WINDOW, check_stitching, overlap_add, stitch_overlaps, stitch_overlaps_
+from .stitching import (
+    DEFAULT_BLEND_WINDOW,
+    DEFAULT_STITCHING,
+    check_stitching,
+    overlap_add,
+    stitch_overlaps,
+    stitch_overlaps_,
+)
 from .timeline import SegmentConditions, Waypoint, segment_conditions, segment_positions, window_conditions
 
 ModelFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], Any]  # a tensor, an output with .sample or a tuple
@@ -115,16 +122,20 @@ class LongRangeSampler:
         prediction_type: the model's output; default the scheduler's ``config.prediction_type``
             (``"flow"`` for flow-matching schedulers and DPM-Solver's ``"flow_prediction"``); a
             mismatch with the scheduler is refused.
-        segment_length: frames per segment ``L``.
-        overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L`` (EDGE: L/2).
+        segment_length: frames per segment ``L`` (required: your model's window length; a preset such as
+            :func:`dpa_guidance.edge_preset` gives its model's).
+        overlap: frames ``o`` shared by consecutive segments, ``0 <= o < L`` (required; EDGE: L/2).
         root_channels: feature channels of the root translation (for root alignment).
         max_batch_size: split the model call (B * (3K - 2) segments) into the fewest chunks of at most this
             size, of equal sizes (to one).
         use_clipped_model_output: passed to schedulers that take it (EDGE re-derives eps from the
             clipped x0).
-        stitching: how the mixed predictions agree on the overlaps (`dpa_guidance.stitching.STITCHINGS`); None
-            (default) takes the guidance's ``stitching``. The state and the noise are always copied.
-        blend_window: the crossfade's ramp (`dpa_guidance.stitching.BLEND_WINDOWS`); None: the guidance's.
+        stitching: None (default). The guidance's configuration alone decides how the mixed predictions agree on
+            the overlaps (``ControlEnergyGuidance(stitching=...)``, default
+            `dpa_guidance.stitching.DEFAULT_STITCHING`); a value here is a check, kept for callers that name it:
+            sampling with a guidance whose stitching differs raises a ValueError (set it on the guidance,
+            ``guidance.new(stitching=...)``). The state and the noise are always copied.
+        blend_window: None (default), or a check of the guidance's ``blend_window`` like ``stitching``.
         denoised_fn: applied to the x0 estimate of the stitched prediction before every scheduler step (as in
             guided-diffusion's ``denoised_fn``): a projection onto the representation's constraints, e.g. unit
             6D rotation rows. It must act frame by frame, so the stitched overlaps stay identical.
@@ -135,8 +146,8 @@ class LongRangeSampler:
         model_fn: ModelFn,
         scheduler,
         prediction_type: str | None = None,
-        segment_length: int = 150,
-        overlap: int = 75,
+        segment_length: int | None = None,
+        overlap: int | None = None,
         root_channels: Sequence[int] = (),
         max_batch_size: int | None = None,
         use_clipped_model_output: bool = False,
@@ -149,6 +160,11 @@ class LongRangeSampler:
         self.model_fn = model_fn
         self.scheduler = scheduler
         self.prediction_type = resolve_prediction_type(scheduler, prediction_type)
+        if segment_length is None or overlap is None:
+            raise ValueError("`segment_length` and `overlap` are required: L, the frames of one segment your model "
+                             "denoises (its window length), and o, the frames consecutive segments share, 0 <= o < L "
+                             "(e.g. LongRangeSampler(model_fn, scheduler, segment_length=L, overlap=L // 2)); "
+                             "dpa_guidance.edge_preset(model_fn) gives EDGE's.")
         if int(segment_length) < 1:
             raise ValueError(f"`segment_length` must be >= 1, got {segment_length}.")
         if not 0 <= int(overlap) < int(segment_length):
@@ -160,8 +176,8 @@ class LongRangeSampler:
         self.root_channels = tuple(int(c) for c in root_channels)
         self.max_batch_size = max_batch_size
         self.use_clipped_model_output = use_clipped_model_output
-        check_stitching(stitching or "copy", blend_window or DEFAULT_BLEND_WINDOW)
-        self.stitching, self.blend_window = stitching, blend_window
+        check_stitching(stitching or DEFAULT_STITCHING, blend_window or DEFAULT_BLEND_WINDOW)
+        self.stitching, self.blend_window = stitching, blend_window  # checks only: the guidance's decide
         if denoised_fn is not None and not callable(denoised_fn):
             raise TypeError("`denoised_fn` must be None or callable as denoised_fn(x0) -> x0.")
         self.denoised_fn = denoised_fn
@@ -195,7 +211,9 @@ class LongRangeSampler:
             source: the source condition (first segment), a tensor (a class id ``torch.tensor(3)``, an int is
                 taken as one; an embedding; a feature window); a leading K axis gives each segment its own.
             target: the target condition (last segment), same layout.
-            null: the unconditional condition, same layout (required).
+            null: the unconditional condition, same layout (required): your model's own unconditional label or
+                embedding (what it was trained with under classifier-free dropout; -1 only if your model_fn takes
+                -1 as unconditional, as `dpa_guidance.testing`'s toy and `dpa_edge` do).
             num_segments: K >= 2 (required).
             batch_size: B.
             feature_dim: trailing feature shape F of a frame (an int, a tuple, or ``()`` for scalar frames);
@@ -228,7 +246,7 @@ class LongRangeSampler:
                 tensor([0, 2]), target=torch.tensor([1, 1]), null=torch.tensor([-1]), batch_size=2``. Default
                 False: conditions are shared by the batch (a (B,) condition is a feature shape, not a batch).
         """
-        guidance = _check_guidance(guidance, self.scheduler)
+        guidance = self._check_guidance(guidance)
         K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
         shape = (B, K, self.segment_length) + _feature_shape(feature_dim, latents)
         if known is not None:
@@ -314,7 +332,7 @@ class LongRangeSampler:
         Yields:
             :class:`StreamedSegment` for segments 0, 1, ..., K - 1 in order.
         """
-        guidance = _check_guidance(guidance, self.scheduler)
+        guidance = self._check_guidance(guidance)
         K, B, N = _check_counts(null, num_segments, batch_size, num_inference_steps, eta)
         W = int(window_segments)
         C = default_commit(W) if commit_segments is None else int(commit_segments)
@@ -330,6 +348,17 @@ class LongRangeSampler:
         return self._stream(conds, K, W, C, (B,) + features, guidance, N, eta, generator, like, progress)
 
     # ---------------------------------------------------------------------------------- internals
+    def _check_guidance(self, guidance: TransitionGuidance | None) -> TransitionGuidance:
+        """:func:`_check_guidance`, and the sampler's optional ``stitching`` / ``blend_window`` checks against it."""
+        guidance = _check_guidance(guidance, self.scheduler)
+        for name in ("stitching", "blend_window"):
+            mine, theirs = getattr(self, name), guidance.config.get(name)
+            if mine is not None and mine != theirs:
+                raise ValueError(f"LongRangeSampler(..., {name}={mine!r}) but the guidance's {name} is {theirs!r}: "
+                                 f"the guidance alone decides it; set it there (guidance.new({name}={mine!r})) and "
+                                 f"leave the sampler's {name} None.")
+        return guidance
+
     @torch.no_grad()
     def _stream(self, conds, K, W, C, batch_features, guidance, N, eta, generator, like, progress):
         """The windows of :meth:`stream` (arguments checked there)."""
@@ -387,7 +416,7 @@ class LongRangeSampler:
                     x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
                     root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
                     previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
-                    positions=positions, stitching=self.stitching, blend_window=self.blend_window, prepared=True,
+                    positions=positions, prepared=True,
                 )
             except NonFiniteSystem:  # the exact solver met a NaN: say whose
                 finite.check(out, i, t)
@@ -474,17 +503,37 @@ class LongRangeSampler:
         return out.to(x.dtype)
 
     def _call_chunk(self, x, t, cond, suspect_batch_axis) -> torch.Tensor:
-        """``model_fn`` on one chunk, its output read by :func:`_as_prediction`; its errors get a note of the shapes."""
+        """``model_fn`` on one chunk, its output read by :func:`_as_prediction`; its errors get a note of the shapes.
+
+        An IndexError (an embedding given a label it does not have) is refused as a ValueError that says ``null`` is
+        the model's own unconditional label.
+        """
         try:
             out = self.model_fn(x, t, cond)
+        except IndexError as error:
+            raise ValueError(_label_message(cond, error)) from error
         except Exception as error:
             hint = ("; if cond's second axis holds one condition per batch element, pass per_sample=True (without "
                     "it a (B,) condition is one condition of shape (B,), shared by the batch)"
                     if suspect_batch_axis else "")
+            if isinstance(error, RuntimeError) and "shape" in str(error):
+                hint += (f"; segment_length={self.segment_length}: is it a length your model takes (its window "
+                         "length)?")
             error.add_note(f"in model_fn(x, t, cond) with x {tuple(x.shape)} (N, L, *F), t {tuple(t.shape)}, "
                            f"cond {tuple(cond.shape)} (N, *S){hint}.")
             raise
         return _as_prediction(out)
+
+
+def _label_message(cond: torch.Tensor, error: IndexError) -> str:
+    """What an IndexError inside ``model_fn`` says: the labels it got, and what ``null`` is."""
+    labels = ""
+    if not cond.is_floating_point() and cond.numel():
+        labels = f" (conditions from {int(cond.min())} to {int(cond.max())})"
+    return (f"model_fn raised IndexError: {error}{labels}. Is every condition a label your model has? `null` is "
+            "your model's own unconditional label (e.g. the id of the null class it was trained with under "
+            "classifier-free dropout), not a fixed marker: null=-1 works only for a model that treats -1 as "
+            "unconditional (dpa_guidance.testing's toy, dpa_edge's models).")
 
 
 def chunk_cuts(n: int, max_size: int | None) -> list[int]:

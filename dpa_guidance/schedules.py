@@ -15,6 +15,7 @@ Both are callables that :class:`~dpa_guidance.guidance.ScheduleGuidance` runs li
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Sequence
 
 import torch
@@ -174,8 +175,12 @@ def check_guidance_scale(guidance_scale: float | str) -> float | str:
             raise ValueError(f"`guidance_scale` must be a number or one of {GUIDANCE_SCALE_SCHEDULES}, "
                              f"got {guidance_scale!r}.")
         return guidance_scale
-    if not math.isfinite(float(guidance_scale)):
-        raise ValueError(f"`guidance_scale` must be finite, got {guidance_scale}.")
+    if isinstance(guidance_scale, bool) or not isinstance(guidance_scale, numbers.Real):
+        raise TypeError(f"`guidance_scale` must be a number or one of {GUIDANCE_SCALE_SCHEDULES}, "
+                        f"got {type(guidance_scale).__name__} {guidance_scale!r}.")
+    if not (math.isfinite(float(guidance_scale)) and float(guidance_scale) >= 0):
+        raise ValueError(f"`guidance_scale` must be a finite number >= 0 (0: unconditional, 1: conditional, > 1: "
+                         f"guided; EDGE uses 2), got {guidance_scale}.")
     return float(guidance_scale)
 
 

@@ -14,8 +14,10 @@ long sequence is the weighted mean of the segments that hold it, and that mean i
   0 and 1), so the stitched sequence is continuous wherever the segments are; ``"cosine"`` (raised cosine) also
   starts and ends with zero slope, so no velocity step is added at the overlap's boundaries.
 
-The sampler stitches the mixed *prediction* with the chosen stitching; the state and the noise are always copied
-(bit-identical overlaps, unit noise variance: a blend of two independent noises would shrink their variance).
+The guidance's configuration alone chooses the stitching (``stitching=`` of `ControlEnergyGuidance` and
+`ScheduleGuidance`, default `DEFAULT_STITCHING`); the sampler stitches the mixed *prediction* with it; the state
+and the noise are always copied (bit-identical overlaps, unit noise variance: a blend of two independent noises
+would shrink their variance).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ import torch
 STITCHINGS = ("copy", "average", "crossfade")
 BLEND_WINDOWS = ("cosine", "linear")
 DEFAULT_BLEND_WINDOW = "cosine"
+DEFAULT_STITCHING = "crossfade"
+"""The guiders' stitching unless told otherwise (the one place it is defined): cross-faded with a raised cosine, no
+jump where a segment's own frames resume; ``"copy"`` is EDGE's and the paper's, and jolts at every seam."""
 
 
 def check_stitching(stitching: str, blend_window: str = DEFAULT_BLEND_WINDOW) -> None:

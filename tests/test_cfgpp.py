@@ -84,7 +84,7 @@ def hand_cfgpp(name, ptype, seed, s=2.0):
 @pytest.mark.parametrize("ptype", PTYPES)
 @pytest.mark.parametrize("name", list(SCHEDULERS))
 def test_cfgpp_equals_a_hand_written_loop(name, ptype):
-    result = run(name, ScheduleGuidance("linear", mixing="cfg++"), ptype, dtype=torch.float64)
+    result = run(name, ScheduleGuidance("linear", mixing="cfg++", stitching="copy"), ptype, dtype=torch.float64)
     torch.testing.assert_close(result.segments, hand_cfgpp(name, ptype, seed=0), rtol=0, atol=1e-6)
 
 

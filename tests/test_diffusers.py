@@ -233,7 +233,8 @@ def test_the_batched_plain_loop_is_sampling_each_segment_alone(name):
 @pytest.mark.parametrize("name", list(SCHEDULERS))
 @pytest.mark.parametrize("overlap", [0, OV])
 def test_target_equal_to_source_at_scale_one_is_plain_sampling(name, overlap):
-    result = sampler_run(name, ControlEnergyGuidance(guidance_scale=1.0), seed=3, target=SRC, overlap=overlap)
+    result = sampler_run(name, ControlEnergyGuidance(guidance_scale=1.0, stitching="copy"), seed=3, target=SRC,
+                         overlap=overlap)  # the plain loop copies
     torch.testing.assert_close(result.segments, plain_loop(name, seed=3, overlap=overlap), rtol=0, atol=1e-9)
 
 

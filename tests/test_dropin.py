@@ -28,6 +28,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 L, OV, D, K = 8, 4, 3, 3
 SRC, TGT, NULL = torch.tensor(0), torch.tensor(1), torch.tensor(NULL_CLASS)
 F64 = torch.float64
+SIZES = {"segment_length": L, "overlap": OV}
 SCHEDULERS = {  # name: (factory, the model's prediction type)
     "ddim": (lambda: DDIMScheduler(beta_schedule="squaredcos_cap_v2", prediction_type="epsilon", clip_sample=False),
              "epsilon"),
@@ -285,14 +286,14 @@ def test_float_embeddings_are_still_conditions():
 # ------------------------------------------------------------------------ 5. prediction-type advice
 def test_flow_matching_advice_is_possible():
     with pytest.raises(ValueError) as info:
-        LongRangeSampler(lambda x, t, c: x, FlowMatchEulerDiscreteScheduler(), prediction_type="epsilon")
+        LongRangeSampler(lambda x, t, c: x, FlowMatchEulerDiscreteScheduler(), prediction_type="epsilon", **SIZES)
     message = str(info.value)
     assert "disagrees with FlowMatchEulerDiscreteScheduler, which expects 'flow'" in message
     assert "steps flow-velocity models only" in message and "has no prediction type to configure" in message
     assert ("use DDIMScheduler, DDPMScheduler or DPMSolverMultistepScheduler with prediction_type='epsilon'"
             in message)
     assert "configure the scheduler with" not in message
-    LongRangeSampler(lambda x, t, c: x, DDIMScheduler(prediction_type="epsilon"), prediction_type="epsilon")
+    LongRangeSampler(lambda x, t, c: x, DDIMScheduler(prediction_type="epsilon"), prediction_type="epsilon", **SIZES)
 
 
 def test_diffusion_advice_is_a_working_call():
@@ -301,10 +302,10 @@ def test_diffusion_advice_is_a_working_call():
                           "epsilon")):
         with pytest.raises(ValueError, match=r"configure the scheduler with the model's prediction type: "
                                              rf"{type(sched).__name__}\.from_config\(scheduler\.config, ") as info:
-            LongRangeSampler(lambda x, t, c: x, sched, prediction_type=ptype)
+            LongRangeSampler(lambda x, t, c: x, sched, prediction_type=ptype, **SIZES)
         advice = str(info.value).split(": ", 1)[1].rstrip(".")
         fixed = eval(advice, {type(sched).__name__: type(sched), "scheduler": sched})  # the advice as written
-        assert LongRangeSampler(lambda x, t, c: x, fixed, prediction_type=ptype).prediction_type == ptype
+        assert LongRangeSampler(lambda x, t, c: x, fixed, prediction_type=ptype, **SIZES).prediction_type == ptype
 
 
 def test_flow_model_advice_names_the_flow_schedulers():

@@ -101,7 +101,7 @@ def test_a_guider_object_and_class_ids_give_the_named_methods_output(pipe, one_t
     assert_same_output(by_name, by_object)
     assert by_object.transition.method == "sine" and by_object.transition.source == "everyday"
     cosine = pipe("everyday", "dance", guidance=ScheduleGuidance("cosine"), **SMALL, generator=seeded(3))
-    assert cosine.transition.method == "cosine" and cosine.transition.records()["stitching"] == "copy"
+    assert cosine.transition.method == "cosine" and cosine.transition.records()["stitching"] == "crossfade"
 
 
 def test_a_timeline_and_a_continuation(pipe, tmp_path, one_thread):

@@ -117,7 +117,8 @@ def test_each_step_replaces_the_known_frames_by_their_noised_values():
         else:
             noised = known.values.expand_as(x)
         x = stitch(torch.where(known.mask[None, :, :, None], noised, x))
-    result = run(LongRangeSampler(model, make_scheduler(), segment_length=L, overlap=OV), known, steps=steps)
+    result = run(LongRangeSampler(model, make_scheduler(), segment_length=L, overlap=OV), known, steps=steps,
+                 guidance=ScheduleGuidance("linear", stitching="copy"))  # the hand loop copies
     torch.testing.assert_close(result.segments, x, rtol=1e-5, atol=1e-5)
 
 

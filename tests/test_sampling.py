@@ -55,7 +55,7 @@ def test_fixed_weights_equal_a_hand_written_ddim_loop(ptype, eta):
     sched = scheduler(ptype)
     model = gaussian_model(sched, L, D, ptype)
     sampler = LongRangeSampler(model, sched, segment_length=L, overlap=OV)
-    result = run(sampler, ScheduleGuidance("linear"), eta=eta)
+    result = run(sampler, ScheduleGuidance("linear", stitching="copy"), eta=eta)  # the hand loop copies
     w = torch.linspace(0, 1, 4)
     expected = hand_loop(model, scheduler(ptype), w, 4, 2, 8, eta, seed=0)
     torch.testing.assert_close(result.segments, expected, rtol=1e-5, atol=1e-5)

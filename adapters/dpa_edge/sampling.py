@@ -21,10 +21,12 @@ from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
 from dpa_guidance.scheduler_step import guarded_step
+from dpa_guidance.stitching import DEFAULT_STITCHING as CORE_DEFAULT_STITCHING
 
-DEFAULT_STITCHING = "crossfade"
-"""How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
-raised cosine (`dpa_guidance.stitching`); ``"copy"`` is EDGE's own and jolts at every seam (docs/findings.md)."""
+DEFAULT_STITCHING = CORE_DEFAULT_STITCHING
+"""How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: the core's default,
+cross-faded with a raised cosine (`dpa_guidance.stitching.DEFAULT_STITCHING`); ``"copy"`` is EDGE's own and jolts
+at every seam (docs/findings.md)."""
 
 CPU_MODEL_CALL_SEGMENTS = 128
 """The most segment passes per model call on a CPU, `edge_sampling_preset`'s and the evaluation's default there.
