@@ -27,7 +27,14 @@ import numpy as np
 import torch
 
 from .conversions import NoiseLevel, _bcast, check_prediction_type, eps_scale, x0_state_coefficients
-from .stitching import DEFAULT_BLEND_WINDOW, STITCHINGS, check_stitching, stitch_overlaps, stitch_overlaps_
+from .stitching import (
+    DEFAULT_BLEND_WINDOW,
+    DEFAULT_STITCHING,
+    STITCHINGS,
+    check_stitching,
+    stitch_overlaps,
+    stitch_overlaps_,
+)
 
 __all__ = ["DEFAULT_PINS", "ENERGY_WEIGHTINGS", "JUNCTION_ORDERS", "ROOT_ALIGNMENTS", "STITCHINGS", "MixingProblem",
            "check_stitching", "normalize_pins", "ramp_weights", "step_energy_scale", "stitch_overlaps"]
@@ -96,8 +103,9 @@ class MixingProblem:
         root_channels: indices on the first feature axis holding root translation.
         root_alignment: ``"cost"`` compares overlap windows relative to their first frame;
             ``"shift"`` also moves segment k+1's root to continue segment k's (see :meth:`stitch`).
-        stitching: how :meth:`stitch` makes the overlaps agree: ``"copy"`` (default, EDGE's), ``"average"`` or
-            ``"crossfade"`` (`dpa_guidance.stitching.STITCHINGS`), for every overlap ``0 <= o < L``.
+        stitching: how :meth:`stitch` makes the overlaps agree: ``"crossfade"`` (default,
+            `dpa_guidance.stitching.DEFAULT_STITCHING`), ``"average"`` or ``"copy"`` (EDGE's)
+            (`dpa_guidance.stitching.STITCHINGS`), for every overlap ``0 <= o < L``.
         blend_window: the crossfade's ramp, ``"cosine"`` (default) or ``"linear"`` (`BLEND_WINDOWS`).
         junction_weight: weight of the junction cost V in J (0: none); needs ``o > junction_order``.
         junction_order: 1 (velocity) or 2 (velocity and acceleration) in V.
@@ -130,7 +138,7 @@ class MixingProblem:
         prior_weight: float = 0.0,
         w_ref: torch.Tensor | None = None,
         sigma: torch.Tensor | float | None = None,
-        stitching: str = "copy",
+        stitching: str = DEFAULT_STITCHING,
         blend_window: str = DEFAULT_BLEND_WINDOW,
         junction_weight: float = 0.0,
         junction_order: int = 1,

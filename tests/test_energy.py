@@ -118,7 +118,8 @@ def test_root_alignment_ignores_global_displacement():
 
 def test_shift_alignment_makes_root_continuous_before_stitching():
     x, U, A, Bt = make_problem_tensors(seed=7)
-    p = MixingProblem(x, U, A, Bt, 0.5, overlap=3, root_channels=(0,), root_alignment="shift")
+    p = MixingProblem(x, U, A, Bt, 0.5, overlap=3, root_channels=(0,), root_alignment="shift",
+                      stitching="copy")  # copied heads: the shift shows bit for bit
     w = torch.rand(2, 4, dtype=torch.float64)
     stitched = p.stitch(p.mixed(w))
     L = x.shape[2]
