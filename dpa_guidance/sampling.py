@@ -32,7 +32,7 @@ steps with the mixed prediction, ``"cfg++"`` re-noises with the unconditional ep
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -225,7 +225,10 @@ class LongRangeSampler:
             latents: (B, K, L, *F) initial noise instead of a draw (stitched on entry).
             per_segment: whether conditions carry a leading K axis; None infers it (see
                 :func:`dpa_guidance.timeline.stack_conditions`).
-            callback: called after every step with ``{"i", "t", "x", "denoised", "weights"}``.
+            callback: called after every step with ``{"i", "t", "x", "denoised", "weights"}`` (x the new state,
+                denoised the step's x0 estimate, both (B, K, L, *F); weights (B, K)); it may return a dict whose
+                ``"x"`` replaces the state (same shape; its overlaps are copied again), as diffusers'
+                ``callback_on_step_end`` replaces the latents. Any other return leaves the state.
             progress: show a tqdm bar.
             device: where the state lives (default: the latents', or CPU).
             dtype: the state's dtype when drawn here (default float32).
@@ -439,7 +442,8 @@ class LongRangeSampler:
             records.append(record)
             if callback is not None:
                 denoised = to_x0(prediction, problem.x_t, self.prediction_type, level.level)
-                callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights})
+                x = _callback_state(callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights}),
+                                    x, self.overlap)
         finite.finish(timesteps)
         sequence = assemble_segments(x, self.overlap) if assemble else x.new_empty(0)  # a window's is not needed
         return SampleResult(segments=x, sequence=sequence, **stack_records(records))
@@ -534,6 +538,17 @@ def _label_message(cond: torch.Tensor, error: IndexError) -> str:
             "your model's own unconditional label (e.g. the id of the null class it was trained with under "
             "classifier-free dropout), not a fixed marker: null=-1 works only for a model that treats -1 as "
             "unconditional (dpa_guidance.testing's toy, dpa_edge's models).")
+
+
+def _callback_state(returned, x: torch.Tensor, overlap: int) -> torch.Tensor:
+    """The state after a ``callback``: its returned ``"x"`` (checked, stitched), else x."""
+    if not isinstance(returned, Mapping) or returned.get("x") is None or returned["x"] is x:
+        return x
+    new = returned["x"]
+    if not isinstance(new, torch.Tensor) or new.shape != x.shape:
+        got = tuple(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
+        raise ValueError(f"the callback's returned 'x' must be the state's shape {tuple(x.shape)}, got {got}.")
+    return stitch_overlaps(new.to(device=x.device, dtype=x.dtype), overlap)
 
 
 def chunk_cuts(n: int, max_size: int | None) -> list[int]:

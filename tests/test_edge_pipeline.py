@@ -52,9 +52,9 @@ def assert_same_output(a: MotionTransitionOutput, b: MotionTransitionOutput):
     assert torch.equal(a.motion.features, b.motion.features)
 
 
-def test_it_is_a_diffusion_pipeline_with_the_model_and_the_scheduler_as_components(pipe):
+def test_it_is_a_diffusion_pipeline_whose_parts_are_all_components(pipe):
     assert isinstance(pipe, DiffusionPipeline)
-    assert sorted(pipe.components) == ["model", "scheduler"]
+    assert sorted(pipe.components) == ["classes", "metadata", "model", "normalizer", "scheduler", "train_config"]
     assert isinstance(pipe.model, DanceDecoder) and isinstance(pipe.scheduler, DDIMScheduler)
     assert pipe.config.model == ("dpa_edge.model", "DanceDecoder")
     assert pipe.config.scheduler == ("diffusers", "DDIMScheduler")
@@ -150,7 +150,7 @@ def test_output_types(pipe, one_thread):
     assert npz.transition.records()["weights"].shape == (2, 3)
     as_tuple = pipe("everyday", "dance", **SMALL, generator=seeded(0), output_type="joints", return_dict=False)
     assert isinstance(as_tuple, tuple) and torch.equal(as_tuple[0], joints.joints)
-    assert OUTPUT_TYPES == ("npz", "joints")
+    assert OUTPUT_TYPES == ("npz", "joints", "latent")
 
 
 REFUSED = {
@@ -159,7 +159,17 @@ REFUSED = {
     "class id": ({"target": 7}, ["unknown class id 7", "0: everyday, 1: dance, 2: martial"]),
     "method": ({"guidance": "cubic"}, ["unknown method 'cubic'", "mdpa, mdpa-adam, linear, sigmoid, sine"]),
     "guider options": ({"guidance": ScheduleGuidance("sine"), "lam": 2.0}, ["lam configure a named method"]),
-    "one segment": ({"num_segments": 1}, ["--segments must be at least 2"]),
+    "one segment": ({"num_segments": 1}, ["`num_segments` must be at least 2"]),
+    "negative segments": ({"num_segments": -1}, ["`num_segments` must be at least 2 (the source and the target "
+                                                 "segment), got -1"]),
+    "no steps": ({"num_inference_steps": 0}, ["`num_inference_steps` must be at least 1, got 0"]),
+    "window": ({"num_segments": 4, "window_segments": 1}, ["`window_segments` must be at least 2 segments"]),
+    "commit": ({"num_segments": 4, "window_segments": 3, "commit_segments": 3},
+               ["`commit_segments` must be between 1 and `window_segments` - 1 = 2, got 3"]),
+    "latents streamed": ({"window_segments": 2, "latents": torch.zeros(3, 12, 4)},
+                         ["`latents` and `callback_on_step_end` need the whole sequence"]),
+    "callback input": ({"callback_on_step_end": lambda *a: {}, "callback_on_step_end_tensor_inputs": ["noise"]},
+                       ["`callback_on_step_end_tensor_inputs` ['noise'] are not among"]),
 }
 
 
