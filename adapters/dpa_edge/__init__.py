@@ -3,15 +3,17 @@
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 
-from .checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
-from .losses import EdgeLossConfig, edge_loss
-from .model import DanceDecoder
-from .representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
-from .sampling import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
-from .skeleton import SMPL_22, SMPL_24, forward_kinematics
-
-_LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline"}
-"""Names imported from their module on first use (the pipeline pulls in the CLI, training and export code)."""
+_LAZY = {
+    "load_edge_checkpoint": "checkpoint", "load_model_with_normalizer": "checkpoint",
+    "save_model_with_normalizer": "checkpoint", "EdgeLossConfig": "losses", "edge_loss": "losses",
+    "DanceDecoder": "model", "FPS": "representation", "ROOT_CHANNELS": "representation",
+    "MinMaxNormalizer": "representation", "features_to_motion": "representation",
+    "motion_to_features": "representation", "NULL_CLASS": "sampling", "edge_sampling_preset": "sampling",
+    "make_model_fn": "sampling", "null_condition": "sampling", "SMPL_22": "skeleton", "SMPL_24": "skeleton",
+    "forward_kinematics": "skeleton", "MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline",
+}
+"""Every public name and its module, imported on first use: ``import dpa_edge`` (and ``dpa-motion --help``,
+`dpa_edge.launch`) imports neither torch nor diffusers until a name that needs them is used."""
 
 
 def __getattr__(name: str) -> object:
@@ -19,6 +21,10 @@ def __getattr__(name: str) -> object:
     if name in _LAZY:
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 try:

@@ -43,6 +43,7 @@ from dpa_edge.export import (
     write_motion,
     write_video,
 )
+from dpa_edge.launch import COMMAND_HELP, DESCRIPTION, PROG
 from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.methods import check_method as _check_method_name
 from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option
@@ -78,7 +79,6 @@ __all__ = [
 DELEGATED = {"compare": "dpa_edge.evaluate", "train": "dpa_edge.train"}
 """Subcommands whose parser and main live in another module, imported only when used."""
 
-DELEGATED_HELP = {"compare": "compare the methods with one sampler and the same seeds", "train": "train a model"}
 
 DEFAULT_SEGMENTS, DEFAULT_STEPS = 6, 50
 TRANSITION_METHODS = METHODS + PACE_METHODS
@@ -669,14 +669,14 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``dpa-motion`` argument parser."""
-    parser = argparse.ArgumentParser(prog="dpa-motion", description="Long-range motion transitions with M-DPA.")
+    parser = argparse.ArgumentParser(prog=PROG, description=DESCRIPTION)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    classes = commands.add_parser("classes", help="list the model's classes, one per line")
+    classes = commands.add_parser("classes", help=COMMAND_HELP["classes"])
     add_model_option(classes)
     classes.set_defaults(run=_cmd_classes)
 
-    transition = commands.add_parser("transition", help="sample a source-to-target transition and save it")
+    transition = commands.add_parser("transition", help=COMMAND_HELP["transition"])
     transition.add_argument("--source", help="class the motion starts in")
     transition.add_argument("--target", help="class the motion ends in")
     transition.add_argument("--timeline", help=f"instead of --source/--target, classes at segments: CLASS:SEGMENT,... "
@@ -716,8 +716,7 @@ def build_parser() -> argparse.ArgumentParser:
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
     transition.set_defaults(run=_cmd_transition)
 
-    calibrate = commands.add_parser("calibrate", help="measure the model's response per class pair for a pace "
-                                                      "(--method calibrated): writes calibration.json")
+    calibrate = commands.add_parser("calibrate", help=COMMAND_HELP["calibrate"])
     add_model_option(calibrate)
     calibrate.add_argument("--out", type=Path, help="the file to write (default: calibration.json in the model "
                                                     "folder, where --method calibrated reads it)")
@@ -739,10 +738,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_quiet_option(calibrate)
     calibrate.set_defaults(run=_cmd_calibrate)
 
-    for command, what in DELEGATED_HELP.items():
-        commands.add_parser(command, add_help=False, help=f"{what} (options: dpa-motion {command} --help)")
+    for command in DELEGATED:
+        commands.add_parser(command, add_help=False, help=COMMAND_HELP[command])
 
-    demo = commands.add_parser("demo", help="everyday-to-dance with M-DPA and Sine: video, plots, files, table")
+    demo = commands.add_parser("demo", help=COMMAND_HELP["demo"])
     demo.add_argument("--out", default="demo_output", help="output directory (default %(default)s)")
     demo.add_argument("--quick", action="store_true", help="fewer steps and segments (for CI)")
     add_model_option(demo)
@@ -750,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_quiet_option(demo, "no progress bars (the table and the list of files are still printed)")
     demo.set_defaults(run=_cmd_demo)
 
-    view = commands.add_parser("view", help="write one self-contained HTML page that plays motions side by side")
+    view = commands.add_parser("view", help=COMMAND_HELP["view"])
     view.add_argument("files", nargs="*", metavar="FILE", help="motions written by `dpa-motion transition` (.npz)")
     view.add_argument("--out", required=True, help="the page to write (.html; no network needed to open it)")
     view.add_argument("--title", action="append", help="a motion's headline, once per FILE in order "
