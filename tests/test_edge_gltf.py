@@ -12,6 +12,7 @@ Three checks of the same file, from independent readers:
   motion's Z-up joints within 1 cm (Blender's world is Z-up like the motion).
 """
 
+import functools
 import json
 import os
 import shutil
@@ -389,11 +390,42 @@ with open(out, "w") as handle:
 """
 
 
-def blender_joint_positions(path: Path, fps: float, workdir: Path) -> tuple[list[str], np.ndarray]:
-    """Bone names and world bone heads (T, J, 3) of `path` imported by Blender (skips without blender)."""
+BLENDER_PROBE = """
+import sys
+try:
+    import numpy
+    import io_scene_gltf2
+except Exception as error:
+    print(f"glTF importer cannot load: {type(error).__name__}: {error}")
+    sys.exit(1)
+"""
+
+
+@functools.lru_cache(maxsize=1)
+def blender_gltf_problem() -> str | None:
+    """Why Blender cannot import glTF here (not on PATH, its importer or numpy does not load), or None."""
     blender = shutil.which("blender")
     if blender is None:
-        pytest.skip("blender is not on PATH")
+        return "blender is not on PATH"
+    command = [blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python-expr", BLENDER_PROBE]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as error:
+        return f"blender does not run: {error}"
+    if done.returncode != 0:
+        said = [line for line in (done.stdout + done.stderr).splitlines() if "cannot load" in line or "Error" in line]
+        reason = said[-1].strip() if said else f"exit code {done.returncode}"
+        return (f"blender is present but its glTF importer cannot load ({reason}); Debian's needs python3-numpy "
+                "(.ci/run installs it as root)")
+    return None
+
+
+def blender_joint_positions(path: Path, fps: float, workdir: Path) -> tuple[list[str], np.ndarray]:
+    """Bone names and world bone heads (T, J, 3) of `path` imported by Blender (skips, saying why, without one)."""
+    problem = blender_gltf_problem()
+    if problem is not None:
+        pytest.skip(problem)
+    blender = shutil.which("blender")
     script, out = workdir / "import_glb.py", workdir / "positions.json"
     script.write_text(BLENDER_SCRIPT)
     command = [blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python", str(script), "--",
@@ -424,3 +456,28 @@ def test_blender_imports_the_same_joint_positions(written, tmp_path):
 def test_blender_imports_the_cli_glb_as_its_npz(cli_files, tmp_path):
     npz = np.load(cli_files[".npz"])
     check_blender_positions(cli_files[".glb"], npz["joints"].astype(np.float64), float(npz["fps"]), tmp_path)
+
+
+def fake_blender(tmp_path: Path, monkeypatch, exit_code: int, said: str) -> None:
+    """A `blender` on PATH that prints `said` and exits with `exit_code` (the probe's view of a real one)."""
+    script = tmp_path / "bin" / "blender"
+    script.parent.mkdir()
+    script.write_text(f"#!/bin/sh\necho '{said}'\nexit {exit_code}\n")
+    script.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{script.parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    blender_gltf_problem.cache_clear()
+
+
+def test_a_blender_whose_gltf_importer_cannot_load_is_a_skip_with_the_reason(tmp_path, monkeypatch):
+    fake_blender(tmp_path, monkeypatch, 1, "glTF importer cannot load: ModuleNotFoundError: No module named numpy")
+    try:
+        problem = blender_gltf_problem()
+        assert problem.startswith("blender is present but its glTF importer cannot load (glTF importer cannot load: "
+                                  "ModuleNotFoundError: No module named numpy)")
+        with pytest.raises(pytest.skip.Exception, match="glTF importer cannot load"):
+            blender_joint_positions(tmp_path / "x.glb", 30.0, tmp_path)
+        (tmp_path / "ok").mkdir()
+        fake_blender(tmp_path / "ok", monkeypatch, 0, "Blender 3.4")
+        assert blender_gltf_problem() is None
+    finally:
+        blender_gltf_problem.cache_clear()
