@@ -162,8 +162,14 @@ def test_compare_end_to_end_writes_every_method(tiny_run, tmp_path):
     results = tiny_run
     assert set(results["methods"]) == {"linear", "sigmoid", "sine", "mdpa", "mdpa-adam"}
     for scores in [results["ground_truth"], *results["methods"].values()]:
-        for key in ("fid_k", "fid_m", "div_k", "div_m", "accel_mean", "jerk_var"):
+        for key in ("div_k", "div_m", "accel_mean", "jerk_var"):
             assert np.isfinite(scores[key])
+        # 6 clips, 66 and 32 feature dimensions: the covariances are singular, the FIDs not numbers
+        assert np.isnan(scores["fid_k"]) and np.isnan(scores["fid_m"])
+        assert scores["fid_problems"] == ["FID_k: FID needs more samples than its 66 feature dimensions, got 6 (a "
+                                          "covariance of 6 samples is singular)",
+                                          "FID_m: FID needs more samples than its 32 feature dimensions, got 6 (a "
+                                          "covariance of 6 samples is singular)"]
         assert scores["num_gt"] == 6
     for scores in results["methods"].values():
         assert scores["num_generated"] == 6
@@ -178,7 +184,10 @@ def test_compare_end_to_end_writes_every_method(tiny_run, tmp_path):
     assert set(loaded) == {"ground_truth", "methods", "config"}
     # the M-DPA knobs are written as the dict of the set ones (MDPAOptions.as_dict), as when they were a dict
     assert loaded["config"]["mdpa"] == {"lam": 1.0, "energy_weighting": "ddim", "trust_region": 0.2, "init": "ramp"}
-    assert "FID_k" in evaluate.format_table(results)
+    table = evaluate.format_table(results)
+    assert "FID_k" in table and "FID_k n/a, FID_m n/a (6 clips against 6 GT clips)" in table
+    assert "n/a: FID_k: FID needs more samples than its 66 feature dimensions, got 6" in table
+    assert loaded["ground_truth"]["fid_k"] is None  # NaN is null in the JSON
     figures = evaluate.plot_figures(results, tmp_path / "plots")
     assert [p.name for p in figures] == ["weights.png", "energy.png", "target_probability.png"]
     assert all(p.stat().st_size > 0 for p in figures)
@@ -205,7 +214,7 @@ def test_held_target_runs_every_method_over_the_first_segments():
     assert (weights["mdpa"][:, 0] == 0).all() and (weights["mdpa"][:, 2:] == 1).all()
     assert results["config"]["hold_target"] == 2
     for scores in [results["ground_truth"], *results["methods"].values()]:  # share-matched FIDs on request
-        assert np.isfinite(scores["fid_k_matched"]) and np.isfinite(scores["fid_m_matched"])
+        assert np.isnan(scores["fid_k_matched"]) and np.isnan(scores["fid_m_matched"])  # too few clips for a FID
         assert sum(v["count"] for v in scores["matched_draw"].values()) == 8
     assert "FID_m sm" in evaluate.format_table(results)
     for bad, match in (({"hold_target": 3}, "1 .. K - 2 = 2"), ({"hold_target": 2, "continuation": True}, "cannot"),
@@ -272,8 +281,9 @@ def test_compare_adds_the_timeline_and_continuation_rows(extra_run, tmp_path):
     for row in evaluate.EXTRA_ROWS:
         scores = methods[row]
         assert scores["num_generated"] == 6 == scores["num_gt"]
-        for key in ("fid_k", "fid_m", "div_k", "div_m", "accel_mean", "jerk_var", "seam_percentile", "energy_total"):
+        for key in ("div_k", "div_m", "accel_mean", "jerk_var", "seam_percentile", "energy_total"):
             assert np.isfinite(scores[key]), (row, key)
+        assert np.isnan(scores["fid_k"]) and scores["fid_problems"], row  # a tiny run: too few clips for a FID
         assert np.asarray(scores["weights_per_step"]).shape == (2, 3)
     timeline = methods["mdpa-timeline"]
     assert timeline["title"] == "M-DPA timeline (everyday -> dance -> jump)"
@@ -333,8 +343,8 @@ def test_optional_rows_leave_the_other_rows_as_they_were(extra_run, tiny_run):
     for method in ("linear", "mdpa"):
         before, after = tiny_run["methods"][method], results["methods"][method]
         for key in ("fid_k", "fid_m", "seam_percentile", "target_prob_end", "energy_per_step", "weights_per_step"):
-            assert after[key] == before[key], (method, key)
-    assert results["ground_truth"] == tiny_run["ground_truth"]
+            np.testing.assert_equal(after[key], before[key], err_msg=f"{method} {key}")  # NaN FIDs alike
+    np.testing.assert_equal(results["ground_truth"], tiny_run["ground_truth"])  # NaN FIDs alike
 
 
 def test_timeline_waypoints_spacing_and_errors():

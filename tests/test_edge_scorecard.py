@@ -98,13 +98,15 @@ def test_the_paced_section_has_every_pace_method_and_contract_key(scorecard, tmp
     for pace, rows in loaded["paced"].items():
         assert list(rows) == list(PACED_METHODS)
         for method, entry in rows.items():
-            for key in CONTRACT_KEYS:
-                assert isinstance(entry[key], float), (pace, method, key, entry[key])
+            for key in CONTRACT_KEYS:  # a tiny run's FIDs are not defined (too few clips): null in the JSON
+                expected = type(None) if key.startswith("fid") else float
+                assert isinstance(entry[key], expected), (pace, method, key, entry[key])
             assert 0.0 <= entry["crossing"] <= 1.0 and entry["rise"] > 0 and entry["foot_sliding"] >= 0
             assert entry["target_crossing"] == pytest.approx(PACES[pace])
             assert entry["knob"]["name"] == knob_name(method)
-            # the contract's FIDs are the share-matched ones; the class-balanced ones are kept beside them
-            assert entry["fid_k"] != entry["fid_k_balanced"] and math.isfinite(entry["fid_m_balanced"])
+            # the contract's FIDs are the share-matched ones; the class-balanced ones are kept beside them (a tiny
+            # run has too few clips for either to be defined: both null)
+            assert "fid_k_balanced" in entry and entry["fid_k_balanced"] is None and entry["fid_m_balanced"] is None
     config = loaded["paced_config"]
     assert config["chosen"]["medium"]["step"] in range(1, K)
     assert config["tuning_sequence_ids"] == [TUNING_SEED_OFFSET, TUNING_SEED_OFFSET + 3]
@@ -137,8 +139,8 @@ def test_the_table_one_rows_are_left_as_they_were(scorecard):
     assert results["methods"].keys() == without["methods"].keys()
     for method, scores in without["methods"].items():
         for key in ("fid_k", "fid_m", "pj", "seam_percentile", "weights_per_step", "curve"):
-            assert results["methods"][method][key] == scores[key], (method, key)
-    assert results["ground_truth"] == without["ground_truth"]
+            np.testing.assert_equal(results["methods"][method][key], scores[key], err_msg=f"{method} {key}")
+    np.testing.assert_equal(results["ground_truth"], without["ground_truth"])  # NaN FIDs alike
     assert "paced" not in without and "fid_k_matched" not in without["methods"]["linear"]
     assert "paces" not in without["config"] and results["config"]["paces"] == ("fast", "medium", "slow")
 

@@ -85,8 +85,19 @@ def _distribution_scores(features: tuple[np.ndarray, np.ndarray, np.ndarray], re
         "div_m": metrics.diversity(geometric, reference[1], **diversity),
         "num_gt": len(reference[0]),
         "num_generated": len(kinetic),
+        "fid_problems": _fid_problems(reference, (kinetic, geometric)),
         **metrics.acceleration_jerk_stats(positions, fps=FPS),
     }
+
+
+def _fid_problems(reference: tuple[np.ndarray, np.ndarray], generated: tuple[np.ndarray, np.ndarray]) -> list[str]:
+    """Why FID_k or FID_m is not defined at these counts (`metrics.fid_sample_problem`), named by the FID."""
+    problems = []
+    for name, gt, ours in zip(("FID_k", "FID_m"), reference, generated):
+        problem = metrics.fid_sample_problem(len(gt), len(ours), gt.shape[1])
+        if problem is not None:
+            problems.append(f"{name}: {problem}")
+    return problems
 
 
 def _control_scores(records: list[dict]) -> dict:

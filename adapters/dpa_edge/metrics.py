@@ -23,6 +23,7 @@ Inputs are joint positions (T, J, 3), Y-up, root-relative (the frame-0 root subt
 from __future__ import annotations
 
 import numbers
+import warnings
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -478,15 +479,35 @@ def _check_same_width(first: np.ndarray, second: np.ndarray, names: tuple[str, s
         )
 
 
+def fid_sample_problem(num_first: int, num_second: int, num_features: int) -> str | None:
+    """Why a FID of these set sizes is not defined, or None: each set needs more samples than feature dimensions.
+
+    N samples give a covariance of rank at most N - 1, so with N <= D it is singular and the Frechet distance of
+    the Gaussians fit to them is not a number (scipy's sqrtm meets a singular matrix).
+    """
+    smallest = min(num_first, num_second)
+    if smallest > num_features:
+        return None
+    return (f"FID needs more samples than its {num_features} feature dimensions, got {smallest} (a covariance of "
+            f"{smallest} samples is singular)")
+
+
 def _frechet_distance(first: np.ndarray, second: np.ndarray) -> float:
-    """Frechet distance of Gaussians fit to two (N, D) sets (N-1 covariances), with the references' retry."""
+    """Frechet distance of Gaussians fit to two (N, D) sets (N-1 covariances), with the references' retry.
+
+    NaN where `fid_sample_problem` says it is not defined.
+    """
+    if fid_sample_problem(len(first), len(second), first.shape[1]) is not None:
+        return float("nan")
     mean_difference = first.mean(axis=0) - second.mean(axis=0)
     cov_first = np.atleast_2d(np.cov(first, rowvar=False))
     cov_second = np.atleast_2d(np.cov(second, rowvar=False))
-    covmean = linalg.sqrtm(cov_first @ cov_second)
-    if not np.isfinite(covmean).all():
-        offset = np.eye(len(cov_first)) * SQRTM_OFFSET
-        covmean = linalg.sqrtm((cov_first + offset) @ (cov_second + offset))
+    with warnings.catch_warnings():  # a near-singular product: the references' retry below decides, silently
+        warnings.simplefilter("ignore", linalg.LinAlgWarning)
+        covmean = linalg.sqrtm(cov_first @ cov_second)
+        if not np.isfinite(covmean).all():
+            offset = np.eye(len(cov_first)) * SQRTM_OFFSET
+            covmean = linalg.sqrtm((cov_first + offset) @ (cov_second + offset))
     trace = np.trace(cov_first) + np.trace(cov_second) - 2 * np.trace(np.real(covmean))
     return float(mean_difference @ mean_difference + trace)
 
@@ -496,7 +517,8 @@ def fid(gt_features: Any, pred_features: Any) -> float:
 
     ``|mu_pred - mu_gt|^2 + tr S_pred + tr S_gt - 2 tr sqrtm(S_pred S_gt)`` with N-1 covariances and scipy's
     sqrtm, retried with 1e-5 I added to both covariances if not finite; the real part is kept (Bailando++).
-    The result can be slightly negative (~-1e-12) for identical sets.
+    The result can be slightly negative (~-1e-12) for identical sets. It is NaN, never a number, when either set
+    has no more samples than feature dimensions (`fid_sample_problem`: their covariance is singular).
 
     Args:
         gt_features: (N, D) ground-truth features, N >= 2; their mean and population std standardise both.

@@ -35,6 +35,8 @@ def _cell(value) -> str:
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"
+    if isinstance(value, float) and math.isnan(value):
+        return "n/a"
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
@@ -50,8 +52,10 @@ def format_table(results: dict) -> str:
         lines.append("| " + " | ".join([_title(method, scores), *cells]) + " |")
     lines.append("")
     for method, scores in rows.items():
-        lines.append(f"{_title(method, scores)}: FID_k {scores['fid_k']:.4g}, FID_m {scores['fid_m']:.4g} "
+        lines.append(f"{_title(method, scores)}: FID_k {_cell(scores['fid_k'])}, FID_m {_cell(scores['fid_m'])} "
                      f"({scores['num_generated']} clips against {scores['num_gt']} GT clips)")
+    problems = sorted({p for scores in rows.values() for p in scores.get("fid_problems", ())})
+    lines += [f"n/a: {problem}; compare more sequences" for problem in problems]
     return "\n".join(lines + _extra_lines(results["methods"]))
 
 
