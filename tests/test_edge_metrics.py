@@ -371,12 +371,15 @@ def test_bad_inputs_raise(call, match: str) -> None:
 def test_a_fid_of_too_few_samples_is_not_a_number_and_says_why():
     import warnings
 
+    from dpa_edge.eval_scoring import defined_fid
+
     rng = np.random.default_rng(0)
     few, many = rng.normal(size=(6, 32)), rng.normal(size=(200, 32))
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no raw scipy "Matrix is singular" warning
-        assert np.isnan(metrics.fid(few, few + 0.1)) and np.isnan(metrics.fid(many, few))
-        assert np.isfinite(metrics.fid(many, many + 0.1))
+        assert np.isfinite(metrics.fid(few, few + 0.1))  # the references' number, meaningless here
+        assert np.isnan(defined_fid(few, few + 0.1)) and np.isnan(defined_fid(many, few))
+        assert defined_fid(many, many + 0.1) == metrics.fid(many, many + 0.1)
     assert metrics.fid_sample_problem(6, 200, 32) == ("FID needs more samples than its 32 feature dimensions, got 6 "
                                                       "(a covariance of 6 samples is singular)")
     assert metrics.fid_sample_problem(33, 200, 32) is None

@@ -79,8 +79,8 @@ def _distribution_scores(features: tuple[np.ndarray, np.ndarray, np.ndarray], re
     kinetic, geometric, positions = features
     diversity = {"num_pairs": config.diversity_pairs, "seed": config.seed}
     return {
-        "fid_k": metrics.fid(reference[0], kinetic),
-        "fid_m": metrics.fid(reference[1], geometric),
+        "fid_k": defined_fid(reference[0], kinetic),
+        "fid_m": defined_fid(reference[1], geometric),
         "div_k": metrics.diversity(kinetic, reference[0], **diversity),
         "div_m": metrics.diversity(geometric, reference[1], **diversity),
         "num_gt": len(reference[0]),
@@ -88,6 +88,13 @@ def _distribution_scores(features: tuple[np.ndarray, np.ndarray, np.ndarray], re
         "fid_problems": _fid_problems(reference, (kinetic, geometric)),
         **metrics.acceleration_jerk_stats(positions, fps=FPS),
     }
+
+
+def defined_fid(gt_features: np.ndarray, pred_features: np.ndarray) -> float:
+    """`metrics.fid`, or NaN where it is not defined (`metrics.fid_sample_problem`: a singular covariance)."""
+    if metrics.fid_sample_problem(len(gt_features), len(pred_features), np.shape(gt_features)[1]) is not None:
+        return float("nan")
+    return metrics.fid(gt_features, pred_features)
 
 
 def _fid_problems(reference: tuple[np.ndarray, np.ndarray], generated: tuple[np.ndarray, np.ndarray]) -> list[str]:
@@ -213,8 +220,8 @@ def _share_matched_scores(features: tuple[np.ndarray, ...], shares: dict, gt: di
     kinetic, geometric = features[:2]
     indices, info = share_matched_draw(gt["labels"], gt["classes"], shares, len(kinetic), config.seed,
                                        config.gt_block)
-    return {"fid_k_matched": metrics.fid(gt["all_features"][0][indices], kinetic),
-            "fid_m_matched": metrics.fid(gt["all_features"][1][indices], geometric), "matched_draw": info}
+    return {"fid_k_matched": defined_fid(gt["all_features"][0][indices], kinetic),
+            "fid_m_matched": defined_fid(gt["all_features"][1][indices], geometric), "matched_draw": info}
 
 
 def ground_truth(windows: WindowSet, cover: Sequence[str], config: CompareConfig,

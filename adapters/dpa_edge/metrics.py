@@ -493,12 +493,7 @@ def fid_sample_problem(num_first: int, num_second: int, num_features: int) -> st
 
 
 def _frechet_distance(first: np.ndarray, second: np.ndarray) -> float:
-    """Frechet distance of Gaussians fit to two (N, D) sets (N-1 covariances), with the references' retry.
-
-    NaN where `fid_sample_problem` says it is not defined.
-    """
-    if fid_sample_problem(len(first), len(second), first.shape[1]) is not None:
-        return float("nan")
+    """Frechet distance of Gaussians fit to two (N, D) sets (N-1 covariances), with the references' retry."""
     mean_difference = first.mean(axis=0) - second.mean(axis=0)
     cov_first = np.atleast_2d(np.cov(first, rowvar=False))
     cov_second = np.atleast_2d(np.cov(second, rowvar=False))
@@ -517,8 +512,9 @@ def fid(gt_features: Any, pred_features: Any) -> float:
 
     ``|mu_pred - mu_gt|^2 + tr S_pred + tr S_gt - 2 tr sqrtm(S_pred S_gt)`` with N-1 covariances and scipy's
     sqrtm, retried with 1e-5 I added to both covariances if not finite; the real part is kept (Bailando++).
-    The result can be slightly negative (~-1e-12) for identical sets. It is NaN, never a number, when either set
-    has no more samples than feature dimensions (`fid_sample_problem`: their covariance is singular).
+    The result can be slightly negative (~-1e-12) for identical sets. With no more samples than feature dimensions
+    in either set their covariance is singular and the number means nothing (`fid_sample_problem`); it is still
+    computed the references' way, without scipy's warning, and `dpa-motion compare` reports it as n/a.
 
     Args:
         gt_features: (N, D) ground-truth features, N >= 2; their mean and population std standardise both.
