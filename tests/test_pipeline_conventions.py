@@ -237,3 +237,11 @@ def test_unknown_options_are_refused_by_name(model_dir, tmp_path):
     with pytest.raises(cli.UsageError, match=r"save_pretrained does not take push_to_hub"):
         MotionTransitionPipeline.from_pretrained(model_dir).save_pretrained(tmp_path / "hub", push_to_hub=True)
     assert not (tmp_path / "hub").exists()
+
+
+# the first finding: 5 steps of EDGE's DDIM at eta 1 rounded 1 - abar_prev - sigma^2 below 0 (a NaN)
+def test_every_method_samples_five_steps(components, one_thread):
+    pipe = make(components)
+    for method in ("mdpa", "sine"):
+        out = pipe(**inputs(num_inference_steps=5, guidance=method))
+        assert torch.isfinite(out.joints).all() and torch.isfinite(out.weights).all()
