@@ -20,10 +20,13 @@ import torch
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
+from dpa_guidance.scheduler_step import guarded_step
+from dpa_guidance.stitching import DEFAULT_STITCHING as CORE_DEFAULT_STITCHING
 
-DEFAULT_STITCHING = "crossfade"
-"""How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: cross-faded with a
-raised cosine (`dpa_guidance.stitching`); ``"copy"`` is EDGE's own and jolts at every seam (docs/findings.md)."""
+DEFAULT_STITCHING = CORE_DEFAULT_STITCHING
+"""How `dpa-motion`, the evaluation and `edge_sampling_preset` stitch the mixed predictions: the core's default,
+cross-faded with a raised cosine (`dpa_guidance.stitching.DEFAULT_STITCHING`); ``"copy"`` is EDGE's own and jolts
+at every seam (docs/findings.md)."""
 
 CPU_MODEL_CALL_SEGMENTS = 128
 """The most segment passes per model call on a CPU, `edge_sampling_preset`'s and the evaluation's default there.
@@ -186,5 +189,5 @@ def sample_classes(
         conditional, unconditional = both.chunk(2)
         x0 = unconditional + guidance_scale * (conditional - unconditional)
         noise = torch.randn(shape, generator=generator).to(x)
-        x = scheduler.step(x0, t, x, eta=eta, use_clipped_model_output=True, variance_noise=noise).prev_sample
+        x = guarded_step(scheduler, x0, t, x, eta=eta, use_clipped_model_output=True, variance_noise=noise).prev_sample
     return x
