@@ -7,6 +7,7 @@ from .guidance import ControlEnergyGuidance, ScheduleGuidance, TransitionGuidanc
 from .known import KnownFrames
 from .pace import CalibratedGuidance, CalibratedSchedule, Calibration, calibrated_schedule, progress_profile
 from .sampling import LongRangeSampler, SampleResult, StreamedSegment, assemble_segments, slice_windows
+from .scheduler_step import NonFiniteStep, guarded_step
 from .schedules import cosine_schedule, linear_schedule, sigmoid_schedule, sine_schedule, step_schedule
 from .solvers import solve_adam, solve_exact
 from .timeline import SegmentConditions, segment_conditions
@@ -24,6 +25,7 @@ __all__ = [
     "KnownFrames",
     "LongRangeSampler",
     "MixingProblem",
+    "NonFiniteStep",
     "SampleResult",
     "SegmentConditions",
     "ScheduleGuidance",
@@ -32,6 +34,7 @@ __all__ = [
     "assemble_segments",
     "calibrated_schedule",
     "cosine_schedule",
+    "guarded_step",
     "linear_schedule",
     "progress_profile",
     "segment_conditions",

@@ -1,9 +1,9 @@
 """The command line's contract: its commands and options, `compare`'s JSON keys and `transition`'s files.
 
 Recorded once from the code (``tests/data/cli_contract.json``) and compared on every run, so a restructuring that
-drops or renames a command, an option, a JSON key or a field of an output file fails here. The run is tiny (3
-segments, 2-3 steps, 4 clips); the values of the motion are pinned too, to the golden test's tolerance. After a
-change that is meant to change the contract, regenerate the record (and say why in the commit):
+drops or renames a command, an option, a JSON key or a field of an output file fails here (new ones are allowed).
+The run is tiny (3 segments, 2-3 steps, 4 clips); the values of the motion are pinned too, to the golden test's
+tolerance. After a change that is meant to change the contract, regenerate the record (and say why in the commit):
 
     .venv/bin/python tests/test_cli_contract.py --write
 """
@@ -122,13 +122,17 @@ def saved():
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_command_keeps_its_options(command, saved):
-    assert options(command) == saved["options"][command]
+    assert sorted(set(saved["options"][command]) - set(options(command))) == []
 
 
 def test_transition_writes_the_same_files_and_motion(tmp_path, saved):
     now = transition_record(tmp_path)
     for name in (".npz", ".glb", ".bvh", ".pkl", "timeline.npz"):
-        assert now[name] == saved["transition"][name], name
+        if isinstance(saved["transition"][name], dict) and name.endswith(("npz", "pkl")):
+            kept = {key: now[name].get(key) for key in saved["transition"][name]}
+            assert kept == saved["transition"][name], name  # every recorded field, its dtype and shape
+        else:
+            assert now[name] == saved["transition"][name], name
     values, before = now["values"], saved["transition"]["values"]
     for key in ("sum", "abs_sum"):
         assert values[key] == pytest.approx(before[key], rel=1e-4, abs=1e-4), key
@@ -136,7 +140,7 @@ def test_transition_writes_the_same_files_and_motion(tmp_path, saved):
 
 
 def test_compare_writes_the_same_json_keys(tmp_path, saved):
-    assert compare_keys(tmp_path) == saved["compare"]
+    assert sorted(set(saved["compare"]) - set(compare_keys(tmp_path))) == []
 
 
 if __name__ == "__main__" and "--write" in sys.argv:

@@ -3,8 +3,8 @@
 Every ``import`` and ``from ... import`` counts, wherever it stands (module level, inside a function, under
 ``TYPE_CHECKING``): an import inside a function that dodges a circle at run time is still a circle of ideas. The
 layers: the core (`dpa_guidance`) never imports the adapter; no library module imports the command line
-(`dpa_edge.cli`, the top); inference (the pipeline, the transition entry point, the model and generation wings)
-never imports training.
+(`dpa_edge.cli`, the top, below only its entry point `dpa_edge.__main__`); inference (the pipeline, the transition
+entry point, the model and generation wings) never imports training.
 """
 
 import ast
@@ -17,6 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"dpa_guidance": ROOT / "dpa_guidance", "dpa_edge": ROOT / "adapters" / "dpa_edge"}
 CLI = "dpa_edge.cli"
+ENTRY = "dpa_edge.__main__"  # ``dpa-motion``'s entry point: the quick answers, then the CLI
 TRAINING = ("dpa_edge.training", "dpa_edge.train")
 INFERENCE = ("dpa_edge.pipeline", "dpa_edge.transition", "dpa_edge.model", "dpa_edge.generation")
 
@@ -112,7 +113,7 @@ def upward(graph: dict[str, set[str]]) -> list[str]:
         for target in sorted(targets):
             if module.startswith("dpa_guidance") and target.startswith("dpa_edge"):
                 bad.append(f"core imports the adapter: {module} -> {target}")
-            if target == CLI and module != CLI:
+            if target == CLI and module not in (CLI, ENTRY):
                 bad.append(f"library imports the CLI: {module} -> {target}")
             if within(module, INFERENCE) and within(target, TRAINING):
                 bad.append(f"inference imports training: {module} -> {target}")

@@ -3,17 +3,20 @@
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 
-from dpa_edge.generation.preset import SamplingPreset, edge_preset, edge_scheduler
-from dpa_edge.generation.sampler import NULL_CLASS, edge_sampling_preset, make_model_fn, null_condition
-from dpa_edge.model.checkpoint import load_edge_checkpoint, load_model_with_normalizer, save_model_with_normalizer
-from dpa_edge.model.network import DanceDecoder
-from dpa_edge.model.representation import FPS, ROOT_CHANNELS, MinMaxNormalizer, features_to_motion, motion_to_features
-from dpa_edge.model.skeleton import SMPL_22, SMPL_24, forward_kinematics
-
-_LAZY = {"MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline",
-         "EdgeLossConfig": "training.losses", "edge_loss": "training.losses"}
-"""Names imported from their module on first use: the pipeline (diffusers' pipeline machinery) and training's loss,
-so that sampling loads no training code."""
+_LAZY = {
+    "load_edge_checkpoint": "model.checkpoint", "load_model_with_normalizer": "model.checkpoint",
+    "save_model_with_normalizer": "model.checkpoint", "EdgeLossConfig": "training.losses",
+    "edge_loss": "training.losses", "DanceDecoder": "model.network", "FPS": "model.representation",
+    "ROOT_CHANNELS": "model.representation", "MinMaxNormalizer": "model.representation",
+    "features_to_motion": "model.representation", "motion_to_features": "model.representation",
+    "NULL_CLASS": "generation.sampler", "edge_sampling_preset": "generation.sampler",
+    "make_model_fn": "generation.sampler", "null_condition": "generation.sampler", "SMPL_22": "model.skeleton",
+    "SMPL_24": "model.skeleton", "forward_kinematics": "model.skeleton", "SamplingPreset": "generation.preset",
+    "edge_preset": "generation.preset", "edge_scheduler": "generation.preset",
+    "MotionTransitionOutput": "pipeline", "MotionTransitionPipeline": "pipeline",
+}
+"""Every public name and its module, imported on first use: ``import dpa_edge`` (and ``dpa-motion --help``,
+`dpa_edge.__main__`) imports neither torch nor diffusers until a name that needs them is used."""
 
 
 def __getattr__(name: str) -> object:
@@ -21,6 +24,10 @@ def __getattr__(name: str) -> object:
     if name in _LAZY:
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 try:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -353,12 +353,16 @@ def sample_transition(
     knobs: MethodKnobs = MethodKnobs(),
     window_segments: int | None = None,
     commit_segments: int | None = None,
+    latents: torch.Tensor | None = None,
+    callback: Callable[[dict], dict | None] | None = None,
     progress: bool = True,
 ) -> Transition:
     """Sample one transition with EDGE's sampler stepped by `scheduler`: what the CLI and the pipeline both run.
 
     The arguments are `MotionTransitionPipeline.__call__`'s, classes by name; `guidance` is a method name of
-    `METHODS` (built with `knobs`) or a guider used as configured (`knobs` then left unset).
+    `METHODS` (built with `knobs`) or a guider used as configured (`knobs` then left unset). `latents` (1, K, L, F)
+    replace the initial noise and `callback` is the sampler's per-step callback (`LongRangeSampler.sample`); both
+    need the whole sequence (no `window_segments`).
     """
     num_segments = resolve_segments(source, target, timeline, num_segments)
     check_counts(num_segments, num_inference_steps)
@@ -388,7 +392,7 @@ def sample_transition(
     start = time.perf_counter()
     result, streamed = None, None
     if window_segments is None:
-        result = sampler.sample(known=known, **common)
+        result = sampler.sample(known=known, latents=latents, callback=callback, **common)
         segments = result.segments[0]
     else:
         committed = list(sampler.stream(window_segments=window_segments, commit_segments=commit_segments, **common))

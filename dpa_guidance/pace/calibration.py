@@ -42,7 +42,7 @@ class Calibration:
         probabilities: ``{(source, target): (G,) mean target probability}``, as measured (not monotone-ised).
         standard_errors: the same keys, the standard error of each mean (empty: not recorded).
         metadata: what a reader needs to trust it: the instrument, the sampler, samples and seeds, the model's
-            identity, the cost (free-form JSON values; the adapter's `dpa_edge.calibration` says which).
+            identity, the cost (free-form JSON values; the adapter's `dpa_edge.evaluation.calibration` says which).
 
     Raises:
         ValueError: a bad grid, a pair with its source as its target, a response of another length or outside

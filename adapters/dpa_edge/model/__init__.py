@@ -1,7 +1,12 @@
 """The model wing: the network, the motion representation, the skeleton, rotations and model folders."""
 
-from dpa_edge.model.network import DanceDecoder
-
-DanceDecoder.__module__ = __name__  # its public path: a saved pipeline's model_index.json names it dpa_edge.model
+import importlib
 
 __all__ = ["DanceDecoder"]
+
+
+def __getattr__(name: str) -> object:
+    """`DanceDecoder` on first use: ``dpa_edge.model.folder`` (the layout) imports without torch."""
+    if name == "DanceDecoder":
+        return importlib.import_module(".network", __name__).DanceDecoder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

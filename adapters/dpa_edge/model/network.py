@@ -506,3 +506,6 @@ def _check_class_ids(cond: torch.Tensor, given: torch.Tensor, batch: int, num_cl
     if bad.numel():
         raise ValueError(f"class id {int(bad[0])} out of range: valid ids are 0..{num_classes - 1}")
     return torch.where(given, cond.long(), torch.zeros((), dtype=torch.long, device=cond.device))
+
+
+DanceDecoder.__module__ = "dpa_edge.model"  # its public path: a saved pipeline's model_index.json names it so
