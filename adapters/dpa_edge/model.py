@@ -61,7 +61,14 @@ class RotaryEmbedding(nn.Module):
         self.register_buffer("freqs", 1.0 / theta**exponents)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Rotate `x` (..., n, dim) by the angles of positions 0..n-1."""
+        """Rotate `x` (..., n, dim) by the angles of positions 0..n-1.
+
+        In a compiled model the angles are traced (no cache) and the rotation is the real product, which the
+        compiler fuses; eagerly, the cached rotation and the complex product (equal within float rounding).
+        """
+        if torch.compiler.is_compiling():
+            angles = self._angles(x.shape[-2], x.device)
+            return x * angles.cos().to(x.dtype) + _rotate_half(x) * angles.sin().to(x.dtype)
         cos, sin, turn = self._rotation(x.shape[-2], x.device, x.dtype)
         if turn is not None:  # each pair (a, b) as a + ib times e^(i angle): the same rotation in one product
             return torch.view_as_real(torch.view_as_complex(x.unflatten(-1, (-1, 2))) * turn).flatten(-2)
@@ -77,13 +84,17 @@ class RotaryEmbedding(nn.Module):
         key = (n, device, dtype, self.freqs.data_ptr(), self.freqs._version)
         cache = self.__dict__.setdefault("_rotations", {})
         if key not in cache:
-            positions = torch.arange(n, device=device, dtype=self.freqs.dtype)
-            half = positions[:, None] * self.freqs.to(device)
-            angles = torch.repeat_interleave(half, 2, dim=-1)
+            angles = self._angles(n, device)
+            half = angles[:, ::2]
             turn = torch.polar(torch.ones_like(half), half).to(dtype.to_complex()) if dtype in (
                 torch.float32, torch.float64) else None
             cache[key] = (angles.cos().to(dtype), angles.sin().to(dtype), turn)
         return cache[key]
+
+    def _angles(self, n: int, device: torch.device) -> torch.Tensor:
+        """The angles (n, dim) of positions 0..n-1, each pair's frequency repeated twice."""
+        positions = torch.arange(n, device=device, dtype=self.freqs.dtype)
+        return torch.repeat_interleave(positions[:, None] * self.freqs.to(device), 2, dim=-1)
 
 
 def _rotate_half(x: torch.Tensor) -> torch.Tensor:
@@ -348,18 +359,38 @@ class DanceDecoder(ModelMixin, ConfigMixin):
         Returns:
             (B, L, nfeats) predicted x0.
         """
+        cond, keep, t, index = self._inputs(x, t, cond, cond_drop_prob, keep_mask, generator)
+        return self._denoise(x, cond, keep, t, index)
+
+    @torch.compiler.disable
+    def _inputs(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, cond_drop_prob: float,
+                keep_mask: torch.Tensor | None, generator: torch.Generator | None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """`forward`'s inputs checked, and for a class model its distinct conditions: ``(cond, keep, t, index)``.
+
+        The checks and the distinct conditions read data-dependent values and sizes, so they run eagerly even in a
+        compiled model (`torch.compiler.disable`); `_denoise`, all the tensor work, compiles as one graph.
+        """
         batch, frames = self._check_x(x)
         t = _check_timesteps(t, batch)
         keep = _keep_mask(keep_mask, cond_drop_prob, batch, x.device, generator)
-        index = None
+        if self.config.sigma_data is not None:
+            _check_preconditioning_steps(t, self.alphas_cumprod.shape[0])
+        if not self.is_class_conditional:
+            return self._condition_features(cond, keep_mask, batch, frames), keep, t, None
+        # A class token is repeated over the frames, so the encoder's output is that of one token, and the whole
+        # condition path depends on (kept, class, t) only: it runs once per distinct triple.
+        ids = _check_class_ids(cond, _given(keep_mask, batch, x.device), batch, self.config.num_classes)
+        return _distinct_conditions(ids, keep, t)
+
+    def _denoise(self, x: torch.Tensor, cond: torch.Tensor, keep: torch.Tensor, t: torch.Tensor,
+                 index: torch.Tensor | None) -> torch.Tensor:
+        """x0 from `_inputs`' output: `cond` the class ids (N,) of the distinct conditions, or (B, L, C) features."""
+        frames = x.shape[1]
         if self.is_class_conditional:
-            # A class token is repeated over the frames, so the encoder's output is that of one token, and the
-            # whole condition path depends on (kept, class, t) only: it runs once per distinct triple.
-            ids = _check_class_ids(cond, _given(keep_mask, batch, x.device), batch, self.config.num_classes)
-            ids, keep, t, index = _distinct_conditions(ids, keep, t)
-            cond_tokens = self.class_embedding(ids)[:, None, :]
+            cond_tokens = self.class_embedding(cond)[:, None, :]
         else:
-            cond_tokens = self._embed_condition(cond, keep_mask, batch, frames)
+            cond_tokens = self.cond_projection(cond)
         film_vector, memory = self._condition(cond_tokens, keep, t, frames, x.dtype)
         if self.config.sigma_data is None:  # EDGE: the network's output is x0
             return self.final_layer(self.seqTransDecoder(self.input_projection(x), memory, film_vector, index))
@@ -382,9 +413,6 @@ class DanceDecoder(ModelMixin, ConfigMixin):
     def _preconditioning(self, t: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
         """EDM's (c_in, c_skip, c_out) at timesteps t (B,), each (B, 1, 1)."""
         sigma_data = self.config.sigma_data
-        if t.is_floating_point() or (t < 0).any() or (t >= self.alphas_cumprod.shape[0]).any():
-            raise ValueError(f"`t` must hold integer timesteps in [0, {self.alphas_cumprod.shape[0]}) for the "
-                             f"preconditioning, got {t.tolist()}")
         alpha_bar = self.alphas_cumprod.to(t.device)[t.long()].double()[:, None, None]
         a, s2, sd2 = alpha_bar.sqrt(), 1.0 - alpha_bar, sigma_data**2
         r = (alpha_bar * sd2 + s2).sqrt()
@@ -410,10 +438,10 @@ class DanceDecoder(ModelMixin, ConfigMixin):
             raise ValueError(f"`x` must have 1 to seq_len={seq_len} frames, got {x.shape[1]}")
         return x.shape[0], x.shape[1]
 
-    def _embed_condition(
+    def _condition_features(
         self, cond: torch.Tensor, keep_mask: torch.Tensor | None, batch: int, frames: int
     ) -> torch.Tensor:
-        """Turn EDGE's feature condition into (B, L, D) tokens for the condition encoder."""
+        """EDGE's feature condition checked, the ignored items' zeroed: (B, L, cond_feature_dim), to project."""
         width = self.config.cond_feature_dim
         if cond.dim() != 3 or tuple(cond.shape) != (batch, frames, width):
             raise ValueError(
@@ -422,7 +450,14 @@ class DanceDecoder(ModelMixin, ConfigMixin):
             )
         given = _given(keep_mask, batch, cond.device)
         features = torch.where(given[:, None, None], cond, torch.zeros((), dtype=cond.dtype, device=cond.device))
-        return self.cond_projection(features.to(self.input_projection.weight.dtype))
+        return features.to(self.input_projection.weight.dtype)
+
+
+def _check_preconditioning_steps(t: torch.Tensor, num_steps: int) -> None:
+    """Refuse timesteps the preconditioning cannot read: not integers in [0, num_steps)."""
+    if t.is_floating_point() or (t < 0).any() or (t >= num_steps).any():
+        raise ValueError(f"`t` must hold integer timesteps in [0, {num_steps}) for the preconditioning, "
+                         f"got {t.tolist()}")
 
 
 def _given(keep_mask: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor:
