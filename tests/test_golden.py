@@ -20,13 +20,16 @@ GOLDEN = Path(__file__).parent / "data" / "golden.json"
 CASES = [(method, "crossfade") for method in METHODS] + [("mdpa", "copy"), ("sine", "average")]
 
 
-def summary(method: str, stitching: str) -> dict:
-    """Numbers that pin the whole output: sums, a strided sample of the features, the last step's weights."""
+def summary(method: str, stitching: str, compiled: bool = False) -> dict:
+    """Numbers that pin the whole output: sums, a strided sample of the features, the last step's weights.
+
+    `compiled`: the model compiled (tests/test_edge_compile.py: within float rounding of the saved numbers)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         t = generate_transition(load_motion_model(None), "everyday", "dance", method, num_segments=3,
-                                num_inference_steps=10, seed=0, progress=False, stitching=stitching)
+                                num_inference_steps=10, seed=0, progress=False, stitching=stitching,
+                                compiled=compiled)
     finally:
         torch.set_num_threads(threads)
     features = t.motion.features.to(torch.float64).numpy()

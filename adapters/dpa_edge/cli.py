@@ -45,7 +45,7 @@ from dpa_edge.export import (
 )
 from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHOD_TITLES, METHODS, PACE_METHODS, make_guidance
 from dpa_edge.methods import check_method as _check_method_name
-from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option
+from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, add_speed_options
 from dpa_edge.pretrained import DEFAULT_MODEL_DIR, PretrainedModel, load_pretrained
 from dpa_edge.sampling import DEFAULT_STITCHING
 from dpa_edge.timelines import TIMELINE_EXAMPLE, format_timeline, parse_timeline
@@ -267,6 +267,8 @@ def generate_transition(
     commit_segments: int | None = None,
     trust_region: float | None = None,
     profile: Profile | None = None,
+    compiled: bool = False,
+    dtype: torch.dtype | None = None,
 ) -> Transition:
     """Sample one transition with EDGE's sampler and the given mixing method (`dpa_edge.pipeline`'s pipeline).
 
@@ -299,6 +301,8 @@ def generate_transition(
         profile: the pace of ``method="calibrated"`` (`PACE_METHODS`): a progress profile of
             `dpa_guidance.pace.PROFILES` or values from 0 to 1 (None: ``"linear"``), read through the model folder's
             calibration (`dpa_edge.calibration.calibrated_pace`); refused for the other methods.
+        compiled: sample with the model compiled (`dpa_edge.compile.compile_model`: once per process).
+        dtype: autocast the model's calls to it (`dpa_edge.compile.resolve_dtype`); None: float32.
 
     Raises:
         UsageError: a profile without ``"calibrated"``, ``"calibrated"`` along a timeline of more than two classes,
@@ -308,6 +312,11 @@ def generate_transition(
 
     pipeline = MotionTransitionPipeline.from_motion_model(motion_model)
     pipeline.set_progress_bar_config(disable=not progress)
+    if compiled:
+        from dpa_edge.compile import compile_model
+
+        pipeline.model = compile_model(pipeline.model)
+    pipeline.autocast_dtype = dtype
     guidance, options = method, dict(guidance_scale=guidance_scale, lam=lam, stitching=stitching,
                                      trust_region=trust_region)  # fmt: skip
     if method in PACE_METHODS:
@@ -434,12 +443,13 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         clip = None if args.continue_from is None else read_clip(args.continue_from)
     except (OSError, ValueError) as error:
         raise UsageError(str(error)) from None
+    dtype = speed_dtype(args.dtype)
     motion_model = load_motion_model(args.model)
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
         args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
         stitching=args.stitching, window_segments=args.stream, commit_segments=args.commit,
-        trust_region=args.trust_region, profile=profile,
+        trust_region=args.trust_region, profile=profile, compiled=args.compile, dtype=dtype,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
@@ -450,6 +460,16 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         print(f"wrote {written} ({transition.motion.num_frames} frames{continued}{streamed}, {transition.method}, "
               f"{layout}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
     return 0
+
+
+def speed_dtype(name: str, device: str = "cpu") -> torch.dtype | None:
+    """``--dtype``'s autocast dtype on `device` (`dpa_edge.compile.resolve_dtype`), its refusal a `UsageError`."""
+    from dpa_edge.compile import UnsupportedDtype, resolve_dtype
+
+    try:
+        return resolve_dtype(name, device)
+    except UnsupportedDtype as error:
+        raise UsageError(str(error)) from None
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -712,6 +732,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="with --stream: segments kept per window, 1 .. W - 1 (default W - 1: one segment "
                                  "of look-ahead, the fastest; smaller looks further ahead and costs W / C)")
     add_model_option(transition)
+    add_speed_options(transition)
     add_quiet_option(transition)
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
     transition.set_defaults(run=_cmd_transition)

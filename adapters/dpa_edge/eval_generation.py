@@ -21,6 +21,7 @@ import torch
 from accelerate import PartialState
 from accelerate.utils import gather_object
 
+from dpa_edge.compile import resolve_dtype
 from dpa_edge.methods import make_guidance
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
@@ -146,7 +147,8 @@ def make_sampler(model: DanceDecoder, normalizer: MinMaxNormalizer | None, confi
     length = model.config.seq_len
     root_channels = ROOT_CHANNELS if normalizer is None else sampler_root_channels(normalizer)
     max_batch_size = default_max_batch_size(model) if config.max_batch_size is None else config.max_batch_size
-    return LongRangeSampler(make_model_fn(model), edge_scheduler(), prediction_type="sample", segment_length=length,
+    model_fn = make_model_fn(model, resolve_dtype(config.dtype, model.device))
+    return LongRangeSampler(model_fn, edge_scheduler(), prediction_type="sample", segment_length=length,
                             overlap=length // 2, root_channels=root_channels,
                             max_batch_size=max_batch_size,
                             use_clipped_model_output=True,

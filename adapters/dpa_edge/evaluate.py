@@ -53,6 +53,7 @@ from dpa_edge.classifier import (  # the folders and loader re-exported: the ben
     classifier_folders,
     load_classifier,
 )
+from dpa_edge.compile import compile_model, resolve_dtype
 from dpa_edge.data.windows import WindowSet
 from dpa_edge.eval_generation import Generation, check_inputs, generate, in_turns, make_sampler, process_state
 from dpa_edge.eval_inputs import (
@@ -77,7 +78,15 @@ from dpa_edge.methods import (
     mdpa_options,
 )
 from dpa_edge.model import DanceDecoder
-from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
+from dpa_edge.options import (
+    DTYPES,
+    add_data_options,
+    add_model_option,
+    add_quiet_option,
+    add_seed_option,
+    add_speed_options,
+    parse_timeline_arg,
+)
 from dpa_edge.pace_eval import (
     DEFAULT_EXPONENTS,
     PACED_METHODS,
@@ -162,6 +171,9 @@ class CompareConfig:
         pace_grid: the warp exponents the continuous knobs are tuned over (`dpa_edge.pace_eval.DEFAULT_EXPONENTS`).
         pace_tuning_sequences: tuning sequences per knob value (None: `dpa_edge.pace_eval.TUNING_PER_PAIR` per pair).
         paced_methods: the scorecard's families (a subset of `dpa_edge.pace_eval.PACED_METHODS`, all by default).
+        compiled: generate with the model compiled (`dpa_edge.compile.compile_model`; outputs within float rounding).
+        dtype: the model's arithmetic, ``"float32"`` or ``"bfloat16"`` (autocast, where the device computes it
+            natively: `dpa_edge.compile.resolve_dtype`).
     """
 
     num_clips: int = 1000
@@ -192,6 +204,8 @@ class CompareConfig:
     pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
     pace_tuning_sequences: int | None = None
     paced_methods: tuple[str, ...] = PACED_METHODS
+    compiled: bool = False
+    dtype: str = DTYPES[0]
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -202,6 +216,7 @@ class CompareConfig:
         check_stitching(self.stitching)
         check_choice("frame_time", self.frame_time, FRAME_TIMES)
         check_choice("feature_set", self.feature_set, metrics.FEATURE_SETS)
+        check_choice("dtype", self.dtype, DTYPES)
         unknown = [m for m in self.methods if m not in METHODS + DIAGNOSTIC_METHODS]
         if unknown or not self.methods:
             raise ValueError(f"`methods` must be a non-empty subset of {METHODS + DIAGNOSTIC_METHODS}, "
@@ -271,6 +286,8 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     gt = ground_truth(gt_windows, cover, config, classifier)
     state = process_state()
     model.to(state.device)
+    if config.compiled:
+        model = compile_model(model)
     setup = Generation(make_sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
                         null_condition(model), model.config.nfeats, config, state.device)
     generated, timing = {}, {}
@@ -340,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rotation-projection", action=argparse.BooleanOptionalAction, default=True,
                         help="project every x0 estimate's 6D rotations onto proper ones, as dpa-motion does "
                              "(default on; --no-rotation-projection: EDGE's sampler as it is)")
+    add_speed_options(parser)
     add_quiet_option(parser, "no progress bars or messages: only the table")
     add_paced_options(parser)
     diagnostics = parser.add_argument_group(
@@ -387,7 +405,8 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          continuation=args.continuation, hold_target=args.hold_target,
                          share_matched=args.share_matched, stitching=args.stitching,
                          rotation_projection=args.rotation_projection, paces=args.paced,
-                         pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences)
+                         pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences,
+                         compiled=args.compile, dtype=args.dtype)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -409,6 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         loaded = load_motion_model(args.model)  # None: the shipped default
         _check_timeline_arg(parser, args, loaded.classes)
         calibration = None if config.paces is None else paced_calibration(args, config, loaded)
+        resolve_dtype(config.dtype, process_state().device)  # refused before any work where not native
         inputs = prepare(args, config, loaded, say)
     except (ValueError, OSError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)

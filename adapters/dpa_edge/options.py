@@ -7,12 +7,14 @@ from pathlib import Path
 
 from dpa_edge.timelines import split_timeline
 
-__all__ = ["MODEL_HELP", "QUIET_HELP", "SEED_HELP", "add_data_options", "add_model_option", "add_quiet_option",
-           "add_seed_option", "parse_timeline_arg"]
+__all__ = ["DTYPES", "MODEL_HELP", "QUIET_HELP", "SEED_HELP", "add_data_options", "add_model_option",
+           "add_quiet_option", "add_seed_option", "add_speed_options", "parse_timeline_arg"]
 
 MODEL_HELP = "model directory (default: the shipped model)"
 SEED_HELP = "random seed (default %(default)s): the same seed gives every method the same noise"
 QUIET_HELP = "no progress bars or messages"
+DTYPES = ("float32", "bfloat16")
+"""The choices of ``--dtype``: the model's own float32, or bfloat16 autocast of its calls (`dpa_edge.compile`)."""
 
 
 def add_model_option(parser: argparse.ArgumentParser) -> None:
@@ -31,6 +33,16 @@ def add_data_options(parser: argparse.ArgumentParser) -> None:
     data.add_argument("--amass-dir", metavar="DIR", help="the AMASS folder the model was trained on")
     data.add_argument("--humanml3d-index", metavar="CSV", help="HumanML3D's index.csv the model was trained with "
                                                                "(its AMASS subsequences, of --amass-dir)")
+
+
+def add_speed_options(parser: argparse.ArgumentParser) -> None:
+    """``--compile`` and ``--dtype``: the model compiled, its calls autocast (`dpa_edge.compile`; both opt-in)."""
+    parser.add_argument("--compile", action="store_true",
+                        help="compile the model with torch.compile (minutes the first time, then cached; outputs "
+                             "within float rounding of the eager model's); without a C++ compiler it runs eagerly")
+    parser.add_argument("--dtype", choices=DTYPES, default=DTYPES[0],
+                        help="the model's arithmetic (default %(default)s); bfloat16 (autocast) only where the "
+                             "device computes it natively (a CPU with AVX512-BF16 or AMX, or a CUDA GPU)")
 
 
 def add_seed_option(parser: argparse.ArgumentParser) -> None:

@@ -50,6 +50,7 @@ from dpa_edge.cli import (
     load_motion_model,
     resolve_segments,
 )
+from dpa_edge.compile import check_motion_model
 from dpa_edge.continuation import Clip, clip_features, clip_known_frames, continue_clip, read_clip
 from dpa_edge.methods import DEFAULT_GUIDANCE_SCALE, METHODS, make_guidance
 from dpa_edge.model import DanceDecoder
@@ -121,6 +122,9 @@ class MotionTransitionPipeline(DiffusionPipeline):
     """
 
     model_cpu_offload_seq = "model"
+    autocast_dtype: torch.dtype | None = None
+    """Autocast the model's calls to this dtype (`dpa_edge.compile.resolve_dtype` checks the device can; None: the
+    model's float32). The compiled model is set the diffusers way: ``pipe.model = torch.compile(pipe.model)``."""
 
     def __init__(
         self,
@@ -350,7 +354,8 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
     def _sampling_preset(self) -> SamplingPreset:
         """EDGE's sampling preset for the model (a new one per call), stepped by the pipeline's scheduler."""
-        preset = edge_sampling_preset(self.model, normalizer=self.normalizer)
+        _check_parts(self.model, self.scheduler, self.normalizer, self.classes)  # a model set since: compiled?
+        preset = edge_sampling_preset(self.model, normalizer=self.normalizer, dtype=self.autocast_dtype)
         preset.sampler.prediction_type = resolve_prediction_type(self.scheduler, preset.sampler.prediction_type)
         preset.sampler.scheduler = self.scheduler
         return preset
@@ -371,8 +376,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 def _check_parts(model: object, scheduler: object, normalizer: MinMaxNormalizer | None,
                  classes: Sequence[str] | None) -> None:  # fmt: skip
     """Refuse a model, scheduler, normaliser and class names that do not make a transition pipeline."""
-    if not isinstance(model, DanceDecoder):
-        raise TypeError(f"`model` must be a dpa_edge DanceDecoder, got {type(model).__name__}")
+    model = check_motion_model(model, "a dpa_edge DanceDecoder")
     if not model.is_class_conditional:
         raise ValueError("`model` is conditioned on features, not on classes: the pipeline needs a class model")
     resolve_prediction_type(scheduler, "sample")  # the model predicts x0: the scheduler must step x0 predictions

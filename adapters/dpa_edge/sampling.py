@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+from dpa_edge.compile import autocast, check_motion_model
 from dpa_edge.model import DanceDecoder
 from dpa_edge.representation import ROOT_CHANNELS, MinMaxNormalizer, rotation_projection, sampler_root_channels
 from dpa_guidance import SamplingPreset, edge_preset, edge_scheduler
@@ -83,20 +84,25 @@ def keep_mask_from_condition(cond: torch.Tensor, class_conditional: bool) -> tor
     return keep
 
 
-def make_model_fn(model: DanceDecoder) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]:
+def make_model_fn(model: DanceDecoder, dtype: torch.dtype | None = None
+                  ) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]:
     """Wrap `model` as the core's ``model_fn(x, t, cond) -> x0`` (prediction_type ``"sample"``).
 
     Null markers in `cond` (see the module docstring) select EDGE's learned null per item, so one call
-    holds the unconditional, source and target segments. The model must be in eval mode.
+    holds the unconditional, source and target segments. The model must be in eval mode; it may be wrapped by a
+    module that forwards its call (``torch.compile(model)``, `dpa_edge.compile.compile_model`). `dtype`: autocast
+    each call to it (`dpa_edge.compile.resolve_dtype`; None: the model's own precision), its x0 returned in x's.
     """
-    if not isinstance(model, DanceDecoder):
-        raise TypeError(f"`model` must be a DanceDecoder, got {type(model).__name__}")
+    inner = check_motion_model(model)
 
     def model_fn(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        if model.training:
+        if inner.training:
             raise RuntimeError("the model is in training mode (dropout on): call model.eval() before sampling")
         keep = keep_mask_from_condition(cond, model.is_class_conditional)
-        return model(x.to(model.dtype), t, cond, keep_mask=keep.to(x.device))
+        if dtype is None:
+            return model(x.to(model.dtype), t, cond, keep_mask=keep.to(x.device))
+        with autocast(x.device, dtype):
+            return model(x.to(model.dtype), t, cond, keep_mask=keep.to(x.device)).to(x.dtype)
 
     return model_fn
 
@@ -113,6 +119,7 @@ def edge_sampling_preset(
     root_channels: Sequence[int] = ROOT_CHANNELS,
     stitching: str = DEFAULT_STITCHING,
     normalizer: MinMaxNormalizer | None = None,
+    dtype: torch.dtype | None = None,
 ) -> SamplingPreset:
     """The core's EDGE preset (50 DDIM steps, eta 1, overlap L/2, ``"edge_ramp"``) driving `model`.
 
@@ -128,11 +135,12 @@ def edge_sampling_preset(
         normalizer: the model's normaliser; with it the sampler projects every x0 estimate's 6D rotations onto
             proper rotations (`dpa_edge.representation.rotation_projection`), as `dpa-motion` does. None: EDGE's
             sampler as it is.
+        dtype: autocast the model's calls to it (`make_model_fn`; None: the model's float32).
     """
     length = model.config.seq_len if segment_length is None else segment_length
     if not 1 <= length <= model.config.seq_len:
         raise ValueError(f"`segment_length` must be in [1, {model.config.seq_len}] (the model's seq_len), got {length}")
-    model_fn = make_model_fn(model)
+    model_fn = make_model_fn(model, dtype)
     if normalizer is not None:
         root_channels = sampler_root_channels(normalizer)
     if max_batch_size is None:
