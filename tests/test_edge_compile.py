@@ -58,13 +58,17 @@ def test_the_model_fn_takes_a_compiled_or_forwarding_wrapper_and_refuses_other_o
         make_model_fn(Forwarding(torch.nn.Linear(2, 2)))
 
 
-def test_the_pipeline_takes_the_diffusers_way_of_compiling_and_checks_the_model_it_is_given():
+def test_the_pipeline_takes_the_diffusers_way_of_compiling_and_checks_the_model_it_is_given(tmp_path):
     pipe = MotionTransitionPipeline.from_pretrained()
     original = pipe.model
     pipe.model = torch.compile(pipe.model)
     preset = pipe._sampling_preset()  # the check every call makes; the TypeError of issue 31 came from here
     assert preset.sampler.segment_length == original.config.seq_len
     assert speed.unwrap_model(pipe.model) is original
+    reloaded = MotionTransitionPipeline.from_pretrained(pipe.save_pretrained(tmp_path / "saved"))
+    assert type(reloaded.model) is DanceDecoder  # saved unwrapped, as diffusers saves a compiled module
+    assert all(torch.equal(a, b) for a, b in zip(reloaded.model.state_dict().values(),
+                                                 original.state_dict().values()))
     pipe.model = torch.nn.Linear(2, 2)
     with pytest.raises(TypeError, match="dpa_edge DanceDecoder"):
         pipe._sampling_preset()
