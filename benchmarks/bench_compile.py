@@ -13,7 +13,8 @@ for, so one process per ``--threads``):
   after one warm-up call each, interleaved.
 - ``bf16``: bfloat16 autocast's effect on the outputs where it is emulated (this runs on any CPU, slowly: its speed
   here says nothing of a CPU with AMX): one call's largest error relative to the float32 output's largest value,
-  and the golden case (everyday -> dance, 3 segments, 10 steps, seed 0) sampled both ways.
+  and the golden case (everyday -> dance, 3 segments, 10 steps, seed 0) sampled both ways; first, the time of one
+  2048 x 512 by 512 x 1024 product in float32 and in bfloat16 (the emulation's cost where it is emulated).
 
     python benchmarks/bench_compile.py calls [--threads 1] [--items 119,88] [--repeats 10]
     python benchmarks/bench_compile.py pipeline [--threads 1] [--segments 6] [--repeats 3]
@@ -102,7 +103,14 @@ def bench_pipeline(segments: int, repeats: int) -> None:
 
 
 def bench_bf16() -> None:
-    """bfloat16 autocast's error where it is emulated: one call, and the golden case's motion."""
+    """bfloat16 autocast's error where it is emulated: one call, and the golden case's motion; a product's time."""
+    a, b = torch.randn(2048, 512), torch.randn(512, 1024)
+    for dtype in (torch.float32, torch.bfloat16):
+        x, y = a.to(dtype), b.to(dtype)
+        x @ y  # warm-up
+        start = time.perf_counter()
+        x @ y
+        print(f"a 2048 x 512 by 512 x 1024 product in {dtype}: {time.perf_counter() - start:.3f} s")
     motion_model = load_motion_model(None)
     model = motion_model.model
     x, t, cond, keep = call_inputs(model, 30)

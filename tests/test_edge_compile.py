@@ -121,6 +121,14 @@ def test_cli_refuses_bfloat16_without_native_support_and_writes_nothing(monkeypa
     assert code == 2 and "this is a CPU with AVX2" in err and "--dtype float32" in err and not out.exists()
 
 
+def test_compare_refuses_bfloat16_without_native_support_before_any_work(monkeypatch, capsys):
+    from dpa_edge import evaluate
+
+    monkeypatch.setattr(speed, "native_bfloat16", lambda device="cpu": (False, "a CPU with AVX2"))
+    assert evaluate.main(["--dtype", "bfloat16", "--num-clips", "10"]) == 2
+    assert "this is a CPU with AVX2" in capsys.readouterr().err
+
+
 def test_bfloat16_autocast_reaches_the_model_and_returns_float32():
     model = _tiny()
     x, t, cond = _call(model)

@@ -425,10 +425,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     is_main = process_state().is_main_process
     say = print if is_main and not args.quiet else (lambda *_: None)
     try:
+        resolve_dtype(config.dtype, process_state().device)  # refused before any work where not native
         loaded = load_motion_model(args.model)  # None: the shipped default
         _check_timeline_arg(parser, args, loaded.classes)
         calibration = None if config.paces is None else paced_calibration(args, config, loaded)
-        resolve_dtype(config.dtype, process_state().device)  # refused before any work where not native
         inputs = prepare(args, config, loaded, say)
     except (ValueError, OSError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
