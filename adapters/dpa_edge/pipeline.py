@@ -354,7 +354,7 @@ class MotionTransitionPipeline(DiffusionPipeline):
 
     def _sampling_preset(self) -> SamplingPreset:
         """EDGE's sampling preset for the model (a new one per call), stepped by the pipeline's scheduler."""
-        _check_parts(self.model, self.scheduler, self.normalizer, self.classes)  # a model set since: compiled?
+        _check_parts(self.model, self.scheduler, self.normalizer, self.classes)  # `pipe.model` may be replaced
         preset = edge_sampling_preset(self.model, normalizer=self.normalizer, dtype=self.autocast_dtype)
         preset.sampler.prediction_type = resolve_prediction_type(self.scheduler, preset.sampler.prediction_type)
         preset.sampler.scheduler = self.scheduler
