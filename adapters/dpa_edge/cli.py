@@ -15,6 +15,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import torch
+
 from dpa_edge.command_help import COMMAND_HELP, DESCRIPTION, PROG
 from dpa_edge.demo import run_demo
 from dpa_edge.evaluation.calibration import DEFAULT_GRID, DEFAULT_SAMPLES, calibrate_model, calibration_path
@@ -28,8 +30,9 @@ from dpa_edge.generation.waypoints import TIMELINE_EXAMPLE, format_timeline, par
 from dpa_edge.io.export import SUPPORTED_EXTENSIONS, check_extension, mp4_available
 from dpa_edge.io.save import write_transition
 from dpa_edge.io.viewer import write_viewer
+from dpa_edge.model.compile import UnsupportedDtype, resolve_dtype
 from dpa_edge.model.folder import DEFAULT_MODEL_DIR
-from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option
+from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, add_speed_options
 from dpa_edge.transition import (
     DEFAULT_SEGMENTS,
     DEFAULT_STEPS,
@@ -102,12 +105,13 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         clip = None if args.continue_from is None else read_clip(args.continue_from)
     except (OSError, ValueError) as error:
         raise UsageError(str(error)) from None
+    dtype = speed_dtype(args.dtype)
     motion_model = load_motion_model(args.model)
     transition = generate_transition(
         motion_model, args.source, args.target, args.method, args.segments, args.steps, args.seed,
         args.guidance_scale, args.lam, progress=not args.quiet, timeline=timeline, continue_from=clip,
         stitching=args.stitching, window_segments=args.stream, commit_segments=args.commit,
-        trust_region=args.trust_region, profile=profile,
+        trust_region=args.trust_region, profile=profile, compiled=args.compile, dtype=dtype,
     )  # fmt: skip
     written = write_transition(out, transition, progress=not args.quiet)
     if not args.quiet:
@@ -118,6 +122,14 @@ def _cmd_transition(args: argparse.Namespace) -> int:
         print(f"wrote {written} ({transition.motion.num_frames} frames{continued}{streamed}, {transition.method}, "
               f"{layout}, {transition.wall_time:.1f} s sampling)")  # fmt: skip
     return 0
+
+
+def speed_dtype(name: str, device: str = "cpu") -> torch.dtype | None:
+    """``--dtype``'s autocast dtype on `device` (`dpa_edge.model.compile.resolve_dtype`), its refusal a `UsageError`."""
+    try:
+        return resolve_dtype(name, device)
+    except UnsupportedDtype as error:
+        raise UsageError(str(error)) from None
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -277,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="with --stream: segments kept per window, 1 .. W - 1 (default W - 1: one segment "
                                  "of look-ahead, the fastest; smaller looks further ahead and costs W / C)")
     add_model_option(transition)
+    add_speed_options(transition)
     add_quiet_option(transition)
     transition.add_argument("--out", required=True, help=f"output file: {', '.join(SUPPORTED_EXTENSIONS)}")
     transition.set_defaults(run=_cmd_transition)

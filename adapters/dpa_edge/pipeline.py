@@ -39,9 +39,10 @@ from diffusers import DiffusionPipeline, SchedulerMixin
 from diffusers.utils import BaseOutput
 
 from dpa_edge.generation.continuation import Clip
-from dpa_edge.generation.preset import edge_scheduler
+from dpa_edge.generation.preset import SamplingPreset, edge_scheduler
 from dpa_edge.io.readers import read_text, reading
 from dpa_edge.model.assembly import AssembledMotion
+from dpa_edge.model.compile import check_motion_model
 from dpa_edge.model.folder import CLASSES_FILE, TRAINING_FILE
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.pretrained import PretrainedModel
@@ -54,6 +55,7 @@ from dpa_edge.transition import (
     UsageError,
     load_motion_model,
     sample_transition,
+    sampling_preset,
 )
 from dpa_guidance.conversions import resolve_prediction_type
 from dpa_guidance.guidance import TransitionGuidance
@@ -133,6 +135,9 @@ class MotionTransitionPipeline(DiffusionPipeline):
     """
 
     model_cpu_offload_seq = "model"
+    autocast_dtype: torch.dtype | None = None
+    """Autocast the model's calls to this dtype (`dpa_edge.model.compile.resolve_dtype` checks the device can; None:
+    the model's float32). The compiled model is set the diffusers way: ``pipe.model = torch.compile(pipe.model)``."""
     _optional_components = ["normalizer", "classes", "train_config", "metadata"]
     _callback_tensor_inputs = list(CALLBACK_TENSOR_INPUTS)
 
@@ -397,11 +402,13 @@ class MotionTransitionPipeline(DiffusionPipeline):
             timeline = [(self._class_name(name), index) for name, index in timeline]
         progress = not getattr(self, "_progress_bar_config", {}).get("disable", False)
         knobs = MethodKnobs(guidance_scale, lam, stitching, trust_region)
+        self._sampling_preset()  # the parts checked first: `pipe.model` may have been replaced
         with _python_wording():
             return sample_transition(self.motion_model, self.scheduler, source, target, num_segments, guidance,
                                      num_inference_steps, generator, timeline, continue_from, knobs=knobs,
                                      window_segments=window_segments, commit_segments=commit_segments,
-                                     latents=_batched_latents(latents), callback=hook, progress=progress)
+                                     latents=_batched_latents(latents), callback=hook, dtype=self.autocast_dtype,
+                                     progress=progress)
 
     def _step_hook(self, callback: Callable | None, inputs: Sequence[str]) -> Callable[[dict], dict | None] | None:
         """The sampler's per-step callback that runs diffusers' ``callback_on_step_end`` (None without one)."""
@@ -423,6 +430,11 @@ class MotionTransitionPipeline(DiffusionPipeline):
             return None if latents is None else {"x": latents}
 
         return hook
+
+    def _sampling_preset(self) -> SamplingPreset:
+        """EDGE's sampling preset for the pipeline's model and scheduler (`sampling_preset`), its parts checked."""
+        _check_parts(self.model, self.scheduler, self.normalizer, self.classes)
+        return sampling_preset(self.motion_model, self.scheduler, self.autocast_dtype)
 
     def _class_name(self, value: ClassRef | None) -> str | None:
         """A class given by name (returned as is: `dpa_edge.transition.class_id` checks it) or by id (its name)."""
@@ -473,8 +485,7 @@ def _load_dtype(torch_dtype: Any, dtype: Any) -> torch.dtype | None:
 def _check_parts(model: object, scheduler: object, normalizer: MinMaxNormalizer | None,
                  classes: Sequence[str] | None) -> None:  # fmt: skip
     """Refuse a model, scheduler, normaliser and class names that do not make a transition pipeline."""
-    if not isinstance(model, DanceDecoder):
-        raise TypeError(f"`model` must be a dpa_edge DanceDecoder, got {type(model).__name__}")
+    model = check_motion_model(model, "a dpa_edge DanceDecoder")
     if not model.is_class_conditional:
         raise ValueError("`model` is conditioned on features, not on classes: the pipeline needs a class model")
     resolve_prediction_type(scheduler, "sample")  # the model predicts x0: the scheduler must step x0 predictions

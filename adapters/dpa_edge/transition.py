@@ -29,6 +29,7 @@ from dpa_edge.generation.preset import SamplingPreset, edge_scheduler
 from dpa_edge.generation.sampler import DEFAULT_STITCHING, edge_sampling_preset, null_condition
 from dpa_edge.generation.waypoints import TIMELINE_EXAMPLE, format_timeline, parse_timeline
 from dpa_edge.model.assembly import AssembledMotion, assemble_motion
+from dpa_edge.model.compile import compile_model
 from dpa_edge.model.pretrained import PretrainedModel, load_motion_model
 from dpa_edge.model.representation import num_joints_from_features
 from dpa_guidance import SampleResult, StreamedSegment
@@ -55,6 +56,7 @@ __all__ = [
     "load_motion_model",
     "resolve_segments",
     "sample_transition",
+    "sampling_preset",
     "timeline_arg",
 ]
 
@@ -232,8 +234,10 @@ def generate_transition(
     commit_segments: int | None = None,
     trust_region: float | None = None,
     profile: Profile | None = None,
+    compiled: bool = False,
+    dtype: torch.dtype | None = None,
 ) -> Transition:
-    """Sample one transition with EDGE's sampler and the given mixing method (`dpa_edge.pipeline`'s pipeline).
+    """Sample one transition with EDGE's sampler and the given mixing method (`sample_transition`).
 
     Args:
         motion_model: from `load_motion_model`.
@@ -264,6 +268,8 @@ def generate_transition(
         profile: the pace of ``method="calibrated"`` (`PACE_METHODS`): a progress profile of
             `dpa_guidance.pace.PROFILES` or values from 0 to 1 (None: ``"linear"``), read through the model folder's
             calibration (`dpa_edge.evaluation.calibration.calibrated_pace`); refused for the other methods.
+        compiled: sample with the model compiled (`dpa_edge.model.compile.compile_model`: once per process).
+        dtype: autocast the model's calls to it (`dpa_edge.model.compile.resolve_dtype`); None: float32.
 
     Raises:
         UsageError: a profile without ``"calibrated"``, ``"calibrated"`` along a timeline of more than two classes,
@@ -276,10 +282,12 @@ def generate_transition(
         knobs = MethodKnobs()  # the guider holds them
     elif profile is not None:
         raise UsageError(f"--profile sets the pace of --method {PACE_METHODS[0]}, not of --method {method}")
+    if compiled:
+        motion_model = replace(motion_model, model=compile_model(motion_model.model))
     transition = sample_transition(motion_model, edge_scheduler(), source, target, num_segments, guidance,
                                    num_inference_steps, torch.Generator().manual_seed(seed), timeline, continue_from,
                                    knobs=knobs, window_segments=window_segments, commit_segments=commit_segments,
-                                   progress=progress)
+                                   dtype=dtype, progress=progress)
     if method in PACE_METHODS:
         shown = DEFAULT_PROFILE if profile is None else profile
         transition = replace(transition, profile=shown if isinstance(shown, str) else ",".join(map(str, shown)))
@@ -355,6 +363,7 @@ def sample_transition(
     commit_segments: int | None = None,
     latents: torch.Tensor | None = None,
     callback: Callable[[dict], dict | None] | None = None,
+    dtype: torch.dtype | None = None,
     progress: bool = True,
 ) -> Transition:
     """Sample one transition with EDGE's sampler stepped by `scheduler`: what the CLI and the pipeline both run.
@@ -362,7 +371,7 @@ def sample_transition(
     The arguments are `MotionTransitionPipeline.__call__`'s, classes by name; `guidance` is a method name of
     `METHODS` (built with `knobs`) or a guider used as configured (`knobs` then left unset). `latents` (1, K, L, F)
     replace the initial noise and `callback` is the sampler's per-step callback (`LongRangeSampler.sample`); both
-    need the whole sequence (no `window_segments`).
+    need the whole sequence (no `window_segments`). `dtype` autocasts the model's calls (None: float32).
     """
     num_segments = resolve_segments(source, target, timeline, num_segments)
     check_counts(num_segments, num_inference_steps)
@@ -378,7 +387,7 @@ def sample_transition(
         source, target = timeline[0][0], timeline[-1][0]
     guider, method = _guidance(guidance, knobs)
     model = motion_model.model
-    preset = _sampling_preset(motion_model, scheduler)
+    preset = sampling_preset(motion_model, scheduler, dtype)
     sampler = preset.sampler
     known, clip_frames = None, None
     if continue_from is not None:
@@ -412,9 +421,10 @@ def sample_transition(
                       continuation_blend_frames=0 if known is None else known.blend_frames)  # fmt: skip
 
 
-def _sampling_preset(motion_model: PretrainedModel, scheduler: SchedulerMixin) -> SamplingPreset:
+def sampling_preset(motion_model: PretrainedModel, scheduler: SchedulerMixin,
+                     dtype: torch.dtype | None = None) -> SamplingPreset:  # fmt: skip
     """EDGE's sampling preset for the model (a new one per call), stepped by `scheduler`."""
-    preset = edge_sampling_preset(motion_model.model, normalizer=motion_model.normalizer)
+    preset = edge_sampling_preset(motion_model.model, normalizer=motion_model.normalizer, dtype=dtype)
     preset.sampler.prediction_type = resolve_prediction_type(scheduler, preset.sampler.prediction_type)
     preset.sampler.scheduler = scheduler
     return preset

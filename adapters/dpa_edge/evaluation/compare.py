@@ -101,10 +101,18 @@ from dpa_edge.generation.methods import (
     make_guidance,
 )
 from dpa_edge.generation.sampler import DEFAULT_STITCHING, null_condition
+from dpa_edge.model.compile import compile_model, resolve_dtype
 from dpa_edge.model.network import DanceDecoder
 from dpa_edge.model.pretrained import load_motion_model
 from dpa_edge.model.representation import MinMaxNormalizer
-from dpa_edge.options import add_data_options, add_model_option, add_quiet_option, add_seed_option, parse_timeline_arg
+from dpa_edge.options import (
+    add_data_options,
+    add_model_option,
+    add_quiet_option,
+    add_seed_option,
+    add_speed_options,
+    parse_timeline_arg,
+)
 from dpa_guidance.energy import STITCHINGS
 from dpa_guidance.pace import Calibration
 
@@ -159,6 +167,8 @@ def compare(model: DanceDecoder, normalizer: MinMaxNormalizer | None, classes: S
     gt = ground_truth(gt_windows, cover, config, classifier)
     state = process_state()
     model.to(state.device)
+    if config.compiled:
+        model = compile_model(model)
     setup = Generation(make_sampler(model, normalizer, config), {c: i for i, c in enumerate(classes)},
                         null_condition(model), model.config.nfeats, config, state.device)
     generated, timing = {}, {}
@@ -228,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rotation-projection", action=argparse.BooleanOptionalAction, default=True,
                         help="project every x0 estimate's 6D rotations onto proper ones, as dpa-motion does "
                              "(default on; --no-rotation-projection: EDGE's sampler as it is)")
+    add_speed_options(parser)
     add_quiet_option(parser, "no progress bars or messages: only the table")
     add_paced_options(parser)
     diagnostics = parser.add_argument_group(
@@ -275,7 +286,8 @@ def _config_from_args(args: argparse.Namespace) -> CompareConfig:
                          continuation=args.continuation, hold_target=args.hold_target,
                          share_matched=args.share_matched, stitching=args.stitching,
                          rotation_projection=args.rotation_projection, paces=args.paced,
-                         pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences)
+                         pace_grid=args.pace_grid, pace_tuning_sequences=args.pace_tuning_sequences,
+                         compiled=args.compile, dtype=args.dtype)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -292,6 +304,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     is_main = process_state().is_main_process
     say = print if is_main and not args.quiet else (lambda *_: None)
     try:
+        resolve_dtype(config.dtype, process_state().device)  # refused before any work where not native
         loaded = load_motion_model(args.model)  # None: the shipped default
         _check_timeline_arg(parser, args, loaded.classes)
         calibration = None if config.paces is None else paced_calibration(args, config, loaded)

@@ -18,6 +18,7 @@ from dpa_edge.generation.methods import (
     mdpa_options,
 )
 from dpa_edge.generation.sampler import DEFAULT_STITCHING
+from dpa_edge.options import DTYPES
 from dpa_guidance.energy import check_stitching
 
 __all__ = ["DEFAULT_EXPONENTS", "FRAME_TIMES", "METHODS", "PACED_METHODS", "PACES", "CompareConfig", "check_exponents",
@@ -94,6 +95,10 @@ class CompareConfig:
         pace_grid: the warp exponents the continuous knobs are tuned over (`scorecard.DEFAULT_EXPONENTS`).
         pace_tuning_sequences: tuning sequences per knob value (None: `scorecard.TUNING_PER_PAIR` per pair).
         paced_methods: the scorecard's families (a subset of `scorecard.PACED_METHODS`, all by default).
+        compiled: generate with the model compiled (`dpa_edge.model.compile.compile_model`; outputs within float
+            rounding).
+        dtype: the model's arithmetic, ``"float32"`` or ``"bfloat16"`` (autocast, where the device computes it
+            natively: `dpa_edge.model.compile.resolve_dtype`).
     """
 
     num_clips: int = 1000
@@ -124,6 +129,8 @@ class CompareConfig:
     pace_grid: tuple[float, ...] = DEFAULT_EXPONENTS
     pace_tuning_sequences: int | None = None
     paced_methods: tuple[str, ...] = PACED_METHODS
+    compiled: bool = False
+    dtype: str = DTYPES[0]
 
     def __post_init__(self) -> None:
         for name in ("num_clips", "num_segments", "num_inference_steps", "batch_size", "gt_block"):
@@ -134,6 +141,7 @@ class CompareConfig:
         check_stitching(self.stitching)
         check_choice("frame_time", self.frame_time, FRAME_TIMES)
         check_choice("feature_set", self.feature_set, metrics.FEATURE_SETS)
+        check_choice("dtype", self.dtype, DTYPES)
         unknown = [m for m in self.methods if m not in METHODS + DIAGNOSTIC_METHODS]
         if unknown or not self.methods:
             raise ValueError(f"`methods` must be a non-empty subset of {METHODS + DIAGNOSTIC_METHODS}, "
