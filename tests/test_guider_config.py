@@ -124,7 +124,7 @@ def test_a_reloaded_guider_samples_the_same(form, tmp_path):
     (lambda: ControlEnergyGuidance(guidance_scale=-1), r"`guidance_scale` must be a finite number >= 0"),
     (lambda: ScheduleGuidance("sine", float("nan")), r"`guidance_scale` must be a finite number >= 0"),
     (lambda: ControlEnergyGuidance(float("inf")), r"`guidance_scale` must be a finite number >= 0"),
-    (lambda: ControlEnergyGuidance("big"), r"`guidance_scale` must be a number or one of \('edge_ramp',\)"),
+    (lambda: ControlEnergyGuidance("big"), r"`guidance_scale` must be a number or one of \(.*register_guidance_scale"),
     (lambda: ControlEnergyGuidance(lam=-0.5), r"`lam` must be a finite number >= 0"),
     (lambda: ScheduleGuidance("sine", lam=float("nan")), r"`lam` must be a finite number >= 0"),
     (lambda: ControlEnergyGuidance(trust_region=0), r"`trust_region` must be None \(the whole box\) or a finite"),
