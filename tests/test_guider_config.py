@@ -12,6 +12,7 @@ import pytest
 import torch
 from diffusers.modular_pipelines import ComponentSpec
 
+import dpa_edge.generation.preset  # noqa: F401  (registers EDGE's "edge_ramp" guidance scale, which some cases use)
 from dpa_guidance import ControlEnergyGuidance, LongRangeSampler, ScheduleGuidance
 from dpa_guidance.testing import NULL_CLASS, GaussianClassModel
 
