@@ -396,10 +396,9 @@ class LongRangeSampler:
                  assemble: bool = True) -> SampleResult:
         """The reverse process from the stitched initial state x (B, K, L, *F); arguments checked by the caller.
 
-        Per step: one gather of the model's inputs, the model call, the guidance's mix (its records from what the
-        step already has), the scheduler's step and the stitchings, in place on the overlaps. On an accelerator
-        the only host sync of a step is the exact or Adam solver's (`MixingProblem._host_system`); the model's
-        output is checked for NaN and inf there at the end of the run (at once on the CPU, where it is free).
+        Every step is `_step` (docs/method.md's numbered step), the stitchings in place on the overlaps. On an
+        accelerator the only host sync of a step is the exact or Adam solver's (`MixingProblem._host_system`); the
+        model's output is checked for NaN and inf there at the end of the run (at once on the CPU, where it is free).
         """
         K = x.shape[1]
         masks = guidance.required_predictions(K, conds.pins, positions)
@@ -411,46 +410,57 @@ class LongRangeSampler:
         levels = self._step_levels(eta) if levels is None else levels
         model_timesteps = timesteps.to(x.device)
         step_kwargs, noise_in_step = self._step_kwargs(eta, generator)
-        finite = _FiniteCheck(x.device)
+        run = _Run(batch, guidance, conds, positions, generator, known, callback, model_timesteps, step_kwargs,
+                   noise_in_step, _FiniteCheck(x.device), len(timesteps))
         records = []
         for i in trange(len(timesteps), disable=not progress, desc="sampling"):
-            t = timesteps[i]
-            level = levels[i]
-            out = self._call_model(batch.inputs(x), model_timesteps[i], batch.cond, batch.suspect)
-            U, A, T = batch.predictions(out, x.shape)
-            try:
-                prediction, problem, record = guidance.mix(
-                    x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
-                    root_channels=self.root_channels, step=i, num_steps=len(timesteps), timestep=t,
-                    previous=records[-1].weights if records else None, generator=generator, pins=conds.pins,
-                    positions=positions, prepared=True, critic_fn=self.critic_fn,
-                )
-            except NonFiniteSystem:  # the exact solver met a NaN: say whose
-                finite.check(out, i, t)
-                raise
-            finite.check(out, i, t, summary=record.energy)
-            if self.denoised_fn is not None:
-                prediction = self._denoised(prediction, problem.x_t, level.level, t)
-            if noise_in_step:
-                step_kwargs["variance_noise"] = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
-            model_output, sample = guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
-            x = guarded_step(self.scheduler, model_output, t, sample, step=i, check=False, **step_kwargs).prev_sample
-            finite.check_step(self.scheduler, model_output, sample, x, i, t)
-            if known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
-                if i == len(timesteps) - 1:  # with known.blend_frames, the residual fades into the neighbours
-                    x = finish_known(x, known, self.overlap)
-                else:
-                    noise = stitch_overlaps_(_randn(x.shape, generator, x), self.overlap)
-                    x = impose_known(x, known, level.level_next, noise)
-            x = stitch_overlaps_(x, self.overlap)  # hard continuity constraint on the state (the step's new tensor)
+            x, record = self._step(run, x, i, timesteps[i], levels[i], records[-1].weights if records else None)
             records.append(record)
-            if callback is not None:
-                denoised = to_x0(prediction, problem.x_t, self.prediction_type, level.level)
-                x = _callback_state(callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights}),
-                                    x, self.overlap)
-        finite.finish(timesteps)
+        run.finite.finish(timesteps)
         sequence = assemble_segments(x, self.overlap) if assemble else x.new_empty(0)  # a window's is not needed
         return SampleResult(segments=x, sequence=sequence, **stack_records(records))
+
+    def _step(self, run: _Run, x: torch.Tensor, i: int, t: torch.Tensor, level: StepLevels,
+              previous: torch.Tensor | None) -> tuple[torch.Tensor, Any]:
+        """Denoising step ``i`` of the state x (B, K, L, *F), numbered as docs/method.md's "One sampling step"."""
+        # 1. One model call on every segment's unconditional, source and target inputs (pinned ends: fewer).
+        out = self._call_model(run.batch.inputs(x), run.model_timesteps[i], run.batch.cond, run.batch.suspect)
+        U, A, T = run.batch.predictions(out, x.shape)
+        # 2.-3. The guidance builds the step's problem, chooses w and stitches the mixed prediction P(w); 7. its
+        # records (E, C, J of the chosen w) come from the quantities the step already has.
+        try:
+            prediction, problem, record = run.guidance.mix(
+                x, U, A, T, levels=level, prediction_type=self.prediction_type, overlap=self.overlap,
+                root_channels=self.root_channels, step=i, num_steps=run.num_steps, timestep=t, previous=previous,
+                generator=run.generator, pins=run.conds.pins, positions=run.positions, prepared=True,
+                critic_fn=self.critic_fn,
+            )
+        except NonFiniteSystem:  # the exact solver met a NaN: say whose
+            run.finite.check(out, i, t)
+            raise
+        run.finite.check(out, i, t, summary=record.energy)
+        # 4. Optionally the x0 estimate through `denoised_fn`, the prediction re-derived from it.
+        if self.denoised_fn is not None:
+            prediction = self._denoised(prediction, problem.x_t, level.level, t)
+        # 5. The scheduler steps every segment with the same copied noise (where it takes `variance_noise`).
+        if run.noise_in_step:
+            run.step_kwargs["variance_noise"] = stitch_overlaps_(_randn(x.shape, run.generator, x), self.overlap)
+        model_output, sample = run.guidance.step_inputs(prediction, problem)  # cfg: (P, x_t)
+        x = guarded_step(self.scheduler, model_output, t, sample, step=i, check=False, **run.step_kwargs).prev_sample
+        run.finite.check_step(self.scheduler, model_output, sample, x, i, t)
+        if run.known is not None:  # RePaint: known frames at the next level; exactly the known values at the end
+            if i == run.num_steps - 1:  # with known.blend_frames, the residual fades into the neighbours
+                x = finish_known(x, run.known, self.overlap)
+            else:
+                noise = stitch_overlaps_(_randn(x.shape, run.generator, x), self.overlap)
+                x = impose_known(x, run.known, level.level_next, noise)
+        # 6. The state's overlaps copied again (`x_k+1[:o] <- x_k[L-o:]`), the step's new tensor in place.
+        x = stitch_overlaps_(x, self.overlap)
+        if run.callback is not None:
+            denoised = to_x0(prediction, problem.x_t, self.prediction_type, level.level)
+            x = _callback_state(run.callback({"i": i, "t": t, "x": x, "denoised": denoised, "weights": record.weights}),
+                                x, self.overlap)
+        return x, record
 
     def _step_levels(self, eta: float) -> list[StepLevels]:
         """Every step's noise levels (after ``set_timesteps``), kept while the scheduler, its steps and eta stay."""
@@ -554,6 +564,25 @@ def _callback_state(returned, x: torch.Tensor, overlap: int) -> torch.Tensor:
         got = tuple(new.shape) if isinstance(new, torch.Tensor) else type(new).__name__
         raise ValueError(f"the callback's returned 'x' must be the state's shape {tuple(x.shape)}, got {got}.")
     return stitch_overlaps(new.to(device=x.device, dtype=x.dtype), overlap)
+
+
+
+@dataclass
+class _Run:
+    """What every step of one `LongRangeSampler._denoise` run shares."""
+
+    batch: _ModelBatch
+    guidance: TransitionGuidance
+    conds: SegmentConditions
+    positions: Any
+    generator: Any
+    known: KnownFrames | None
+    callback: Callable | None
+    model_timesteps: torch.Tensor
+    step_kwargs: dict
+    noise_in_step: bool
+    finite: _FiniteCheck
+    num_steps: int
 
 
 def chunk_cuts(n: int, max_size: int | None) -> list[int]:
