@@ -18,14 +18,15 @@ from dpa_edge.generation.sampler import make_model_fn
 from dpa_edge.model.pretrained import load_pretrained
 from dpa_guidance.weak import autoguided
 
-ours, _, theirs = " ".join(sys.argv[1:]).partition("--")
+cut = sys.argv.index("--") if "--" in sys.argv else len(sys.argv)
+ours, theirs = sys.argv[1:cut], sys.argv[cut + 1:]
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--weak")
 parser.add_argument("--weak-scale", type=float, default=0.0)
 parser.add_argument("--critic")
 parser.add_argument("--critic-scale", type=float, default=0.0)
 parser.add_argument("--contacts", type=float, help="project the feet at timesteps <= this")
-args = parser.parse_args(ours.split())
+args = parser.parse_args(ours)
 weak = load_pretrained(args.weak).model if args.weak else None
 critic = None
 if args.critic:
@@ -57,4 +58,4 @@ def make_guidance(*a, **k):
 
 
 generate.make_sampler, generate.make_guidance = make_sampler, make_guidance
-sys.exit(evaluate.main(theirs.split()))
+sys.exit(evaluate.main(theirs))
