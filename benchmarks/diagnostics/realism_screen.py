@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from dpa_edge import evaluate
-from dpa_edge.evaluation import generate
+from dpa_edge.evaluation import compare, generate
 from dpa_edge.generation.sampler import make_model_fn
 from dpa_edge.model.pretrained import load_pretrained
 from dpa_guidance.weak import autoguided
@@ -57,5 +57,6 @@ def make_guidance(*a, **k):
     return guidance
 
 
-generate.make_sampler, generate.make_guidance = make_sampler, make_guidance
+compare.make_sampler = generate.make_sampler = make_sampler  # compare calls the name it imported
+generate.make_guidance = make_guidance
 sys.exit(evaluate.main(theirs))
