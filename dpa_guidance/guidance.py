@@ -765,8 +765,8 @@ def check_realism(critic_scale: float, guidance_interval) -> None:
     if not (math.isfinite(float(critic_scale)) and float(critic_scale) >= 0):
         raise ValueError(f"`critic_scale` must be a finite number >= 0, got {critic_scale}.")
     if guidance_interval is not None:
-        lo, hi = (float(v) for v in guidance_interval)
-        if not (len(guidance_interval) == 2 and 0 <= lo <= hi):
+        values = [float(v) for v in guidance_interval]
+        if not (len(values) == 2 and 0 <= values[0] <= values[1]):
             raise ValueError("`guidance_interval` must be None or (lo, hi) noise levels sigma / alpha with "
                              f"0 <= lo <= hi, got {guidance_interval}.")
 
